@@ -1,0 +1,35 @@
+# FZ Fit: `make demo` runs the main job on the embedded default data, `make test` runs the tests.
+# Both create the virtual environment (.venv, pinned dependencies) and warm Anny's cache first.
+PYTHON ?= python3.11
+VENV ?= .venv
+PY := $(VENV)/bin/python
+FZ := $(VENV)/bin/fz
+export FZ_CACHE_DIR ?= $(HOME)/.cache/fz_fit
+
+.PHONY: setup demo test bench assets extension clean
+
+setup: $(VENV)/.fz-ready
+
+$(VENV)/.fz-ready: requirements.txt requirements-dev.txt pyproject.toml
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (set PYTHON=...)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -r requirements.txt -r requirements-dev.txt
+	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
+	$(FZ) warm
+	touch $@
+
+demo: setup
+	$(FZ) demo --out out/demo
+
+test: setup
+	$(PY) -m pytest -q
+
+bench: setup
+	$(PY) benchmarks/bench_body_models.py
+
+assets: setup
+	$(PY) -m core.body.build_assets
+
+clean:
+	rm -rf $(VENV) out build dist .pytest_cache

@@ -1,0 +1,53 @@
+"""Forward and forward+backward time per body model at batch 1 and 8 (medians of 20 runs).
+
+    .venv/bin/python benchmarks/bench_body_models.py [--smplx PATH]
+
+Prints a Markdown table. A benchmark, not a test: these machines are noisy.
+"""
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import torch  # noqa: E402
+
+from core.body import load_body_model  # noqa: E402
+
+
+def time_model(model, batch, reps=20):
+    fwd, fb = [], []
+    p = model.zero_params(batch, requires_grad=True)
+    for _ in range(3):
+        model(**p).vertices.sum().backward()
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        out = model(**p)
+        t1 = time.perf_counter()
+        out.vertices.sum().backward()
+        t2 = time.perf_counter()
+        fwd.append(t1 - t0)
+        fb.append(t2 - t0)
+    return statistics.median(fwd) * 1e3, statistics.median(fb) * 1e3
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--smplx", help="SMPL-X model file or folder (optional)")
+    args = ap.parse_args()
+    models = [load_body_model("anny")]
+    if args.smplx:
+        models.append(load_body_model("smplx", model_path=args.smplx))
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
+    print("| model | vertices | batch | forward ms | forward+backward ms |")
+    print("|---|---|---|---|---|")
+    for m in models:
+        for b in (1, 8):
+            f, fb = time_model(m, b)
+            print(f"| {m.name} | {m.faces.max().item() + 1} | {b} | {f:.2f} | {fb:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,248 @@
+"""Anny (NAVER, Apache-2.0, MakeHuman-based) behind the ``BodyModel`` interface.
+
+Anny's own frame is z up, -y forward, +x the body's left; its wrapper rotates it into the
+canonical frame (y up, +z forward, +x left) so both body models look alike to the fitter.
+
+* Shape: the six phenotype parameters (gender, age, muscle, weight, height, proportions),
+  each in [0, 1] with 0.5 the mean; ``betas = phenotype - 0.5`` so zero betas = mean shape.
+* Pose: axis-angle rotations of the ~23 major bones (``ANNY_BODY_JOINTS``), in world-aligned
+  axes at rest (Anny's ``local-ref`` parameterisation, re-expressed in the canonical frame),
+  so a rotation about +x bends a knee the same way in Anny as in SMPL-X. Toes, fingers,
+  twist bones, eyes stay at rest.
+* Topology: by default Anny's decimated ``notoes_collapse10pc`` mesh (1229 vertices), which
+  keeps optimisation fast on a CPU; ``topology="default"`` gives the full 13.7k-vertex mesh.
+* BODY_25 keypoints: Anny's COCO-WholeBody regressor (23 points) transferred onto the chosen
+  topology (``build_assets.py``), plus neck = mid-shoulders and mid-hip = mid-hips.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import torch
+
+from .. import paths
+from ..errors import InputFileError, ParameterError
+from .base import BODY25_NAMES, BodyModel, BodyOutput
+from .rotations import axis_angle_to_matrix
+
+DEFAULT_TOPOLOGY = "notoes_collapse10pc"
+
+# (our joint name, Anny bone) in body_pose order. Names follow SMPL-X where one exists.
+ANNY_BODY_JOINTS = [
+    ("left_hip", "upperleg01.L"),
+    ("right_hip", "upperleg01.R"),
+    ("spine1", "spine05"),
+    ("left_knee", "lowerleg01.L"),
+    ("right_knee", "lowerleg01.R"),
+    ("spine2", "spine04"),
+    ("left_ankle", "foot.L"),
+    ("right_ankle", "foot.R"),
+    ("spine3", "spine03"),
+    ("spine4", "spine02"),
+    ("spine5", "spine01"),
+    ("neck", "neck01"),
+    ("left_collar", "clavicle.L"),
+    ("right_collar", "clavicle.R"),
+    ("head", "head"),
+    ("left_shoulder", "upperarm01.L"),
+    ("right_shoulder", "upperarm01.R"),
+    ("left_elbow", "lowerarm01.L"),
+    ("right_elbow", "lowerarm01.R"),
+    ("left_wrist", "wrist.L"),
+    ("right_wrist", "wrist.R"),
+    ("neck2", "neck02"),
+    ("neck3", "neck03"),
+]
+
+PHENOTYPES = ["gender", "age", "muscle", "weight", "height", "proportions"]
+
+# Anny frame -> canonical frame: (x, y, z) -> (x, z, -y).
+ANNY_TO_CANONICAL = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+# COCO labels of Anny's regressor -> BODY_25 names (neck and mid_hip are derived).
+_COCO_TO_BODY25 = {
+    "nose": "nose", "left_eye": "left_eye", "right_eye": "right_eye", "left_ear": "left_ear",
+    "right_ear": "right_ear", "left_shoulder": "left_shoulder", "right_shoulder": "right_shoulder",
+    "left_elbow": "left_elbow", "right_elbow": "right_elbow", "left_wrist": "left_wrist",
+    "right_wrist": "right_wrist", "left_hip": "left_hip", "right_hip": "right_hip",
+    "left_knee": "left_knee", "right_knee": "right_knee", "left_ankle": "left_ankle",
+    "right_ankle": "right_ankle", "left_big_toe": "left_big_toe", "right_big_toe": "right_big_toe",
+    "left_small_toe": "left_small_toe", "right_small_toe": "right_small_toe",
+    "left_heel": "left_heel", "right_heel": "right_heel",
+}
+
+# Dominant-bone groups used for the contact / masking vertex sets.
+_PART_BONES = {
+    "legs": ("upperleg", "lowerleg", "foot", "toe"),
+    "thighs": ("upperleg",),
+    "feet": ("foot", "toe"),
+    "hands": ("wrist", "finger", "metacarpal"),
+    "head": ("head", "eye", "neck03"),
+}
+
+
+def anny_cache_dir():
+    """Anny's model cache, inside the engine's cache folder (outside the repository)."""
+    return paths.cache_dir() / "anny"
+
+
+def build_anny(topology: str = DEFAULT_TOPOLOGY, progress=None):
+    """Construct the raw ``anny.Anny`` model (float32). The first call builds Anny's cache
+    (about a minute); later calls take a second or two. ``progress(msg)`` is told about it."""
+    try:
+        import warp  # anny's skinning backend: keep its start-up banner out of our output
+
+        warp.config.quiet = True
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        import anny
+        import anny.paths
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError("the 'anny' package is required for the default body model (pip install anny)") from exc
+    cache = anny_cache_dir()
+    anny.paths.set_anny_cache_path(cache)
+    os.environ.setdefault("ANNY_CACHE_DIR", str(cache))
+    first = not any(cache.glob("**/*")) if cache.exists() else True
+    if progress and first:
+        progress(f"building Anny's model cache in {cache} (first run, about a minute)")
+    t0 = time.time()
+    topo = "default" if topology == "default" else topology
+    model = anny.Anny(topology=topo) if topo != "default" else anny.Anny()
+    model = model.to(torch.float32)
+    if progress and first:
+        progress(f"Anny cache built in {time.time() - t0:.0f} s")
+    return model
+
+
+def keypoint_asset_name(topology: str) -> str:
+    return f"anny_{topology}_keypoints.npz"
+
+
+def volume_pairs_asset_name(topology: str) -> str:
+    return f"anny_{topology}_volume_pairs.npy"
+
+
+def load_keypoint_regressor(topology: str, num_vertices: int) -> tuple[torch.Tensor, list[str]]:
+    """Dense (23, V) float32 regressor and its COCO labels, from the shipped asset."""
+    path = paths.asset_path(keypoint_asset_name(topology))
+    if not path.exists():
+        raise InputFileError(path, "missing Anny keypoint regressor asset; rebuild it with `python -m core.body.build_assets`")
+    data = np.load(path)
+    labels = [str(s) for s in data["labels"]]
+    W = np.zeros((len(labels), num_vertices), np.float32)
+    W[data["rows"], data["cols"]] = data["weights"]
+    return torch.from_numpy(W), labels
+
+
+class AnnyBody(BodyModel):
+    """The default body model. See the module docstring for parameters and frames."""
+
+    name = "anny"
+
+    def __init__(self, topology: str = DEFAULT_TOPOLOGY, progress=None, _raw_model=None):
+        super().__init__()
+        self.topology = topology
+        self.anny = _raw_model if _raw_model is not None else build_anny(topology, progress)
+        labels = list(self.anny.bone_labels)
+        self.bone_labels = labels
+        self.body_joint_names = [n for n, _ in ANNY_BODY_JOINTS]
+        self.joint_names = labels
+        self.num_betas = len(PHENOTYPES)
+        self.register_buffer("_bone_index", torch.tensor([labels.index(b) for _, b in ANNY_BODY_JOINTS]), persistent=False)
+        self.register_buffer("_to_canon", ANNY_TO_CANONICAL.clone(), persistent=False)
+        self.register_buffer("faces", self.anny.faces.long().clone(), persistent=False)
+        V = self.anny.template_vertices.shape[0]
+        self.num_vertices = V
+        W, coco = load_keypoint_regressor(topology, V)
+        self.register_buffer("_kp_regressor", W, persistent=False)
+        self._coco_index = {name: i for i, name in enumerate(coco)}
+        pairs_path = paths.asset_path(volume_pairs_asset_name(topology))
+        pairs = np.load(pairs_path) if pairs_path.exists() else np.zeros((0, 2), np.int64)
+        self.register_buffer("volume_pairs", torch.as_tensor(pairs, dtype=torch.long), persistent=False)
+        self.parts = self._make_parts()
+
+    # -- interface ---------------------------------------------------------------------------
+    def forward(self, global_orient=None, transl=None, body_pose=None, betas=None) -> BodyOutput:
+        """See ``BodyModel``. Returns vertices (B, V, 3), joints = Anny's 104 bone heads, BODY_25."""
+        given = {k: v for k, v in dict(global_orient=global_orient, transl=transl, body_pose=body_pose, betas=betas).items() if v is not None}
+        B = self.check_params(given)
+        zeros = self.zero_params(B)
+        go = given.get("global_orient", zeros["global_orient"])
+        tr = given.get("transl", zeros["transl"])
+        bp = given.get("body_pose", zeros["body_pose"])
+        be = given.get("betas", zeros["betas"])
+
+        C = self._to_canon
+        R_joint_canon = axis_angle_to_matrix(bp.reshape(B, -1, 3))  # (B, J, 3, 3)
+        R_joint_anny = C.T @ R_joint_canon @ C
+        delta = torch.eye(4, dtype=bp.dtype, device=bp.device).repeat(B, len(self.bone_labels), 1, 1)
+        delta = delta.index_put((torch.arange(B)[:, None], self._bone_index[None, :]),
+                                torch.nn.functional.pad(R_joint_anny, (0, 1, 0, 1)) + _hom_corner(bp))
+        out = self.anny(pose_parameters=delta, phenotype_kwargs=be + 0.5)
+        verts = out["vertices"] @ C.T  # (B, V, 3) canonical
+        joints = out["bone_poses"][..., :3, 3] @ C.T  # (B, 104, 3)
+        root = out["rest_bone_heads"][:, 0] @ C.T  # (B, 3)
+        R = axis_angle_to_matrix(go)  # (B, 3, 3)
+
+        def to_world(x):
+            return (x - root[:, None]) @ R.transpose(1, 2) + root[:, None] + tr[:, None]
+
+        verts_w = to_world(verts)
+        joints_w = to_world(joints)
+        return BodyOutput(vertices=verts_w, joints=joints_w, body25=self._body25(verts_w))
+
+    def _body25(self, verts: torch.Tensor) -> torch.Tensor:
+        coco = torch.einsum("kv,bvc->bkc", self._kp_regressor, verts)
+        get = lambda n: coco[:, self._coco_index[n]]  # noqa: E731
+        cols = []
+        for name in BODY25_NAMES:
+            if name == "neck":
+                cols.append(0.5 * (get("left_shoulder") + get("right_shoulder")))
+            elif name == "mid_hip":
+                cols.append(0.5 * (get("left_hip") + get("right_hip")))
+            else:
+                cols.append(get(_COCO_TO_BODY25[name]))
+        return torch.stack(cols, dim=1)
+
+    def joint_limits(self) -> torch.Tensor:
+        from .joint_limits import limits_for
+
+        return limits_for(self.body_joint_names)
+
+    def bend_joints(self):
+        from .joint_limits import bend_joints_for
+
+        return bend_joints_for(self.body_joint_names)
+
+    # -- vertex sets -------------------------------------------------------------------------
+    def _make_parts(self) -> dict[str, torch.Tensor]:
+        """Vertex sets from each vertex's dominant bone (and, for gluteus/back, its side)."""
+        idx = self.anny.vertex_bone_indices
+        w = self.anny.vertex_bone_weights
+        dominant = idx.gather(1, w.argmax(1, keepdim=True))[:, 0].tolist()
+        bone_of = [self.bone_labels[b] for b in dominant]
+        with torch.no_grad():
+            out = self.forward()
+        rest, joints = out.vertices[0], out.joints[0]
+        parts = {}
+        for part, prefixes in _PART_BONES.items():
+            parts[part] = torch.tensor([i for i, b in enumerate(bone_of) if b.startswith(prefixes)], dtype=torch.long)
+        root = joints[0]
+        behind = rest[:, 2] < root[2] - 0.02  # canonical z forward: behind the pelvis
+        pelvis_bones = ("root", "pelvis", "upperleg01")
+        y = rest[:, 1]
+        glute = [i for i, b in enumerate(bone_of) if b.startswith(pelvis_bones) and behind[i] and root[1] - 0.2 < y[i] < root[1] + 0.1]
+        back = [i for i, b in enumerate(bone_of) if b.startswith(("spine", "clavicle", "shoulder01")) and behind[i]]
+        parts["gluteus"] = torch.tensor(glute, dtype=torch.long)
+        parts["back"] = torch.tensor(back, dtype=torch.long)
+        return parts
+
+
+def _hom_corner(ref: torch.Tensor) -> torch.Tensor:
+    """(4, 4) matrix with a single 1 at [3, 3]: completes a padded 3x3 into a homogeneous 4x4."""
+    m = torch.zeros(4, 4, dtype=ref.dtype, device=ref.device)
+    m[3, 3] = 1.0
+    return m

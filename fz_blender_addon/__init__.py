@@ -1,0 +1,1 @@
+"""Blender glue: registration, properties, panels, preferences. Converts, never computes."""
