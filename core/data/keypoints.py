@@ -1,0 +1,106 @@
+"""OpenPose keypoint files (``keypoints/<rec>/<frame>_keypoints.json``).
+
+Coordinates are colour-image pixels (x = column, y = row) of the *mirrored* image, the
+frame PROX's keypoints are stored in; the third value of each row is the confidence.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputFileError
+from .calibration import read_json
+
+MIN_CONF = 0.1  # keypoints below this confidence do not count when picking a person
+_PARTS = {  # output name -> (OpenPose key, rows)
+    "pose": ("pose_keypoints_2d", 25),
+    "hand_left": ("hand_left_keypoints_2d", 21),
+    "hand_right": ("hand_right_keypoints_2d", 21),
+    "face": ("face_keypoints_2d", 70),
+}
+_GENDER_KEYS = ("gender_gt", "gender", "gender_pd")  # PROX's files use gender_gt / gender_pd
+
+
+def _part(person: dict, key: str, rows: int, path: Path, index: int) -> np.ndarray | None:
+    """One keypoint array of a person as (rows, 3) float32, or None when absent/empty."""
+    raw = person.get(key)
+    if raw is None or (hasattr(raw, "__len__") and len(raw) == 0):
+        return None
+    try:
+        arr = np.asarray(raw, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise InputFileError(path, f"people[{index}].{key} is not a list of numbers") from None
+    if arr.size != rows * 3:
+        raise InputFileError(path, f"people[{index}].{key} has {arr.size} values, expected {rows * 3} ({rows} x 3)")
+    arr = arr.reshape(rows, 3)
+    if not np.all(np.isfinite(arr)):
+        raise InputFileError(path, f"people[{index}].{key} has non-finite values")
+    return arr
+
+
+def _gender(person: dict) -> str | None:
+    for key in _GENDER_KEYS:
+        value = person.get(key)
+        if isinstance(value, str) and value.strip():
+            return value.strip().lower()
+    return None
+
+
+def _parse_person(person, path: Path, index: int) -> dict:
+    if not isinstance(person, dict):
+        raise InputFileError(path, f"people[{index}] is not a JSON object")
+    out = {name: _part(person, key, rows, path, index) for name, (key, rows) in _PARTS.items()}
+    if out["pose"] is None:
+        raise InputFileError(path, f"people[{index}] has no pose_keypoints_2d")
+    out["gender"] = _gender(person)
+    return out
+
+
+def mask_score(pose: np.ndarray, mask: np.ndarray | None) -> int:
+    """How many confident (> 0.1) keypoints of a (25, 3) pose fall on the (H, W) bool body
+    mask (same mirrored colour-pixel frame)."""
+    if mask is None:
+        return 0
+    conf = pose[:, 2] > MIN_CONF
+    xy = np.round(pose[conf, :2]).astype(np.int64)
+    h, w = mask.shape
+    inside = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
+    xy = xy[inside]
+    return int(np.count_nonzero(mask[xy[:, 1], xy[:, 0]]))
+
+
+def pick_person(people: list[dict], mask: np.ndarray | None) -> int:
+    """Index of the person with the most confident keypoints on the mask; ties go to the
+    highest mean pose confidence (the first such person if still tied)."""
+    keys = [(mask_score(p["pose"], mask), float(p["pose"][:, 2].mean())) for p in people]
+    return max(range(len(people)), key=lambda i: keys[i])
+
+
+def read_openpose_json(path, mask: np.ndarray | None = None) -> dict:
+    """Read an OpenPose JSON file and pick the person to fit.
+
+    mask: (1080, 1920) bool body mask (mirrored colour image) used to choose among several
+    people; without it the most confident person is taken.
+    Returns ``{"pose": (25, 3) float32 | None, "hand_left": (21, 3) | None,
+    "hand_right": (21, 3) | None, "face": (70, 3) | None, "gender": str | None,
+    "num_people": int, "person_index": int | None, "flags": list[str]}``;
+    flags hold ``no_keypoints`` (nobody detected) or ``multiple_people``.
+    Raises ``InputFileError`` naming the file when it is missing or malformed.
+    """
+    path = Path(path)
+    data = read_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("people"), list):
+        raise InputFileError(path, "not an OpenPose keypoint file (no 'people' list)")
+    people = [_parse_person(p, path, i) for i, p in enumerate(data["people"])]
+    result = {name: None for name in _PARTS}
+    result.update(gender=None, num_people=len(people), person_index=None, flags=[])
+    if not people:
+        result["flags"].append("no_keypoints")
+        return result
+    if len(people) > 1:
+        result["flags"].append("multiple_people")
+    best = pick_person(people, None if mask is None else np.asarray(mask, dtype=bool))
+    result.update(people[best])
+    result["person_index"] = best
+    return result
