@@ -1,0 +1,112 @@
+"""Nearest-neighbour queries that stay differentiable, and unsigned distance fields on grids.
+
+The pattern everywhere: find the nearest target with a k-d tree (scipy ``cKDTree``) on detached
+float64 data, then recompute the distance in torch from the gathered target, so gradients flow to
+the queries (and to the targets when they are a moving tensor). The index is piecewise constant,
+so this is the exact gradient of the nearest distance almost everywhere.
+
+Frames: any, as long as queries and targets share it; metres.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from ..errors import ParameterError
+from .grid import DenseGrid, grid_points
+
+WORKERS = -1   # cKDTree query threads (-1: all cores)
+
+
+def _np_points(x, name: str) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ParameterError(f"{name} must be (N, 3), got {a.shape}")
+    return a
+
+
+def _distance(x: torch.Tensor, y: torch.Tensor, squared: bool) -> torch.Tensor:
+    sq = ((x - y) ** 2).sum(-1)
+    if squared:
+        return sq
+    # sqrt with a zero (sub)gradient where the distance is exactly 0 (no NaN)
+    return torch.linalg.vector_norm(x - y, dim=-1)
+
+
+class NearestIndex:
+    """A k-d tree over fixed target points.
+
+    points: (M, 3) numpy (or torch, detached), M >= 1.
+    """
+
+    def __init__(self, points):
+        self.points = _np_points(points, "NearestIndex points")
+        if len(self.points) == 0:
+            raise ParameterError("NearestIndex needs at least one point")
+        self.tree = cKDTree(self.points)
+        self._torch_cache = {}
+
+    def _targets(self, dtype, device) -> torch.Tensor:
+        key = (dtype, str(device))
+        t = self._torch_cache.get(key)
+        if t is None:
+            t = torch.as_tensor(self.points).to(dtype=dtype, device=device)
+            self._torch_cache[key] = t
+        return t
+
+    def query_index(self, x) -> np.ndarray:
+        """(N,) int64 index of the nearest target of each query ``x`` (N, 3)."""
+        return self.tree.query(_np_points(x, "query points"), k=1, workers=WORKERS)[1]
+
+    def query(self, x: torch.Tensor, squared: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Nearest target of each query point.
+
+        x: (N, 3) torch (float32/64), same frame as the targets.
+        Returns (dist (N,) torch in x's dtype, differentiable w.r.t. x -- squared distance when
+        ``squared``; idx (N,) int64 torch).
+        """
+        if not isinstance(x, torch.Tensor):
+            x = torch.as_tensor(np.asarray(x, dtype=np.float64))
+        idx = torch.as_tensor(self.query_index(x), device=x.device)
+        y = self._targets(x.dtype, x.device)[idx]
+        return _distance(x, y, squared), idx
+
+
+def nearest_distance(x: torch.Tensor, y: torch.Tensor, squared: bool = False,
+                     return_index: bool = False):
+    """Distance from each of ``x`` (N, 3) to its nearest point of ``y`` (M, 3), both torch.
+
+    Builds a cKDTree on ``y.detach()`` every call (O(M log M + N log M)) and recomputes the
+    distance in torch, so it is differentiable w.r.t. both ``x`` and ``y``.
+    Returns (N,) distances (squared when ``squared``), plus the (N,) int64 indices into ``y`` when
+    ``return_index``.
+    """
+    if y.shape[0] == 0:
+        raise ParameterError("nearest_distance: the target set y is empty")
+    idx_np = cKDTree(_np_points(y, "y")).query(_np_points(x, "x"), k=1, workers=WORKERS)[1]
+    idx = torch.as_tensor(idx_np, device=x.device)
+    d = _distance(x, y[idx].to(x.dtype), squared)
+    return (d, idx) if return_index else d
+
+
+def distance_field(points, grid_min, grid_max, dim: int,
+                   truncate: float | None = None) -> DenseGrid:
+    """Unsigned distance to the nearest of ``points`` (M, 3) at the nodes of a ``dim``^3 grid on
+    [grid_min, grid_max] (see ``grid``), metres; read it back with ``trilinear`` / ``lookup``.
+
+    truncate: if given, distances beyond it are stored as ``truncate`` (faster queries).
+    The trilinear reading of it is within ``spacing * sqrt(3) / 2`` of the true distance
+    (the distance function is 1-Lipschitz).
+    """
+    p = _np_points(points, "distance_field points")
+    if len(p) == 0:
+        raise ParameterError("distance_field: no points")
+    nodes = grid_points(grid_min, grid_max, dim)
+    ub = np.inf if truncate is None else float(truncate)
+    d = cKDTree(p).query(nodes, k=1, workers=WORKERS, distance_upper_bound=ub)[0]
+    if truncate is not None:
+        d = np.minimum(d, ub)
+    return DenseGrid(d.reshape(dim, dim, dim).astype(np.float32), grid_min, grid_max)
