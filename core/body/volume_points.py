@@ -94,3 +94,22 @@ def internal_points(vertices: torch.Tensor, pairs: torch.Tensor, n_interp: int =
     vb = vertices[:, pairs[:, 1]]
     pts = a[None, None, :, None] * vf[:, :, None] + (1.0 - a)[None, None, :, None] * vb[:, :, None]
     return pts.reshape(vertices.shape[0], -1, 3)
+
+
+def cached_volume_pairs(vertices: np.ndarray, faces: np.ndarray, tag: str) -> np.ndarray:
+    """Interpolation pairs for a template that ships none (e.g. the user's SMPL-X file),
+    computed once and cached in the engine's cache folder, keyed by a hash of the template."""
+    import hashlib
+
+    from .. import paths
+
+    h = hashlib.sha1(np.ascontiguousarray(vertices, np.float32).tobytes() + np.ascontiguousarray(faces, np.int64).tobytes()).hexdigest()[:16]
+    path = paths.cache_dir() / "volume_pairs" / f"{tag}_{h}.npy"
+    if path.exists():
+        return np.load(path)
+    pairs = compute_interpolation_pairs(vertices, faces)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npy")
+    np.save(tmp, pairs)
+    tmp.replace(path)
+    return pairs
