@@ -95,6 +95,8 @@ def build_anny(topology: str = DEFAULT_TOPOLOGY, progress=None):
         import warp  # anny's skinning backend: keep its start-up banner out of our output
 
         warp.config.quiet = True
+        if hasattr(warp, "LOG_WARNING"):
+            warp.config.log_level = warp.LOG_ERROR if hasattr(warp, "LOG_ERROR") else warp.LOG_WARNING
     except ImportError:  # pragma: no cover
         pass
     try:
