@@ -31,5 +31,8 @@ bench: setup
 assets: setup
 	$(PY) -m core.body.build_assets
 
+extension: setup
+	$(PY) tools/build_extension.py --output-dir dist
+
 clean:
 	rm -rf $(VENV) out build dist .pytest_cache

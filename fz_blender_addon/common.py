@@ -1,0 +1,74 @@
+"""Helpers the operators share: opening the scene's dataset, turning exceptions into reports.
+
+The engine (``core``) is imported lazily, when an operator runs: enabling the extension stays
+fast and a missing dependency becomes an error report instead of a failed registration.
+"""
+from __future__ import annotations
+
+import traceback
+
+import bpy
+
+
+def abspath(path: str) -> str:
+    """A path from a property, with Blender's ``//`` (relative to the .blend) resolved."""
+    return bpy.path.abspath(path) if path else ""
+
+
+def open_dataset(root: str):
+    """``ProxDataset`` of ``root`` (a PROX-layout folder). Raises the engine's ``FZError``."""
+    from ..core.data.prox import ProxDataset
+    from ..core.errors import ParameterError
+
+    if not root or not root.strip():
+        raise ParameterError("set the data root (a folder in PROX's layout) in the FZ Fit panel")
+    return ProxDataset(abspath(root))
+
+
+def open_dataset_quiet(root: str):
+    """``open_dataset`` that returns None instead of raising (for UI callbacks)."""
+    try:
+        return open_dataset(root)
+    except Exception:
+        return None
+
+
+def require_recording(props) -> str:
+    """The recording named in the scene settings; ``ParameterError`` when empty."""
+    from ..core.errors import ParameterError
+
+    rec = props.recording.strip()
+    if not rec:
+        raise ParameterError("set the recording in the FZ Fit panel")
+    return rec
+
+
+def run_reporting(operator, work) -> set[str]:
+    """Run ``work()`` (returns an operator result set); any exception becomes an error report
+    on ``operator`` and ``{'CANCELLED'}``. Engine errors (``FZError``) carry their own message,
+    which names the offending file or value."""
+    try:
+        from ..core.errors import FZError
+    except Exception as e:  # the engine itself cannot be imported
+        traceback.print_exc()
+        operator.report({"ERROR"}, f"FZ Fit: cannot load the engine ({type(e).__name__}: {e})")
+        return {"CANCELLED"}
+    try:
+        return work()
+    except FZError as e:
+        operator.report({"ERROR"}, str(e))
+    except OSError as e:
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        operator.report({"ERROR"}, f"{where}{e.strerror or e}")
+    except ImportError as e:
+        traceback.print_exc()
+        operator.report({"ERROR"}, f"FZ Fit: a dependency is missing ({e})")
+    except Exception as e:
+        traceback.print_exc()
+        operator.report({"ERROR"}, f"FZ Fit internal error ({type(e).__name__}: {e}); details in the system console")
+    return {"CANCELLED"}
+
+
+def object_mode_poll(context) -> bool:
+    """True when there is a scene and Blender is in Object mode (imports add objects)."""
+    return context.scene is not None and context.mode == "OBJECT"

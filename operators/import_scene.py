@@ -1,0 +1,171 @@
+"""``fz.import_scene``: a PROX scene (room mesh, world frame) and the Kinect colour camera.
+
+From the scene settings (data root + recording): ``scenes/<scene>.ply``, ``cam2world/<scene>.json``,
+``calibration/Color.json`` and, as the camera's background, the colour image of the first selected
+frame. Or from a scene ``.ply`` (``filepath``) with its cam2world json (``cam2world_path``; found
+next to it in PROX's layout when left empty).
+
+Builds a collection ``FZ <scene>`` holding the room mesh (world frame) and a camera placed by
+cam2world with the colour camera's intrinsics, so that looking through it lines up with the
+colour image; the scene renders at the colour image's size and uses that camera.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy
+from bpy.props import BoolProperty, StringProperty
+
+from ..fz_blender_addon import common, convert
+from ..fz_blender_addon.properties import scene_props
+
+SCENE_MATERIAL = "FZ scene"
+SCENE_COLOR = (0.72, 0.72, 0.70)
+
+
+def _load_scene_file(ply_path: Path, cam2world_path: Path | None):
+    """A scene ``.ply`` (world frame) and optionally its cam2world json -> ``core`` Scene.
+
+    Mirrors ``ProxDataset.load_scene`` for files outside a dataset (see the report: this belongs
+    in ``core.data``)."""
+    import numpy as np
+    import trimesh
+
+    from ..core.data.calibration import read_json
+    from ..core.data.types import Scene
+    from ..core.errors import InputFileError
+
+    if not ply_path.is_file():
+        raise InputFileError(ply_path, "file not found")
+    try:
+        mesh = trimesh.load(str(ply_path), process=False, force="mesh")
+    except Exception as e:
+        raise InputFileError(ply_path, f"cannot read the mesh ({e})") from e
+    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float32).reshape(-1, 3)
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    if len(vertices) == 0 or len(faces) == 0:
+        raise InputFileError(ply_path, "the scene mesh has no triangles")
+    cam2world = None
+    if cam2world_path is not None:
+        try:
+            cam2world = np.asarray(read_json(cam2world_path), dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputFileError(cam2world_path, "cam2world is not a numeric 4x4 array") from None
+        if cam2world.shape != (4, 4) or not np.all(np.isfinite(cam2world)):
+            raise InputFileError(cam2world_path, f"cam2world has shape {cam2world.shape}, expected a finite (4, 4)")
+    return Scene(name=ply_path.stem, vertices=vertices, faces=faces, cam2world=cam2world, sdf=None, path=ply_path)
+
+
+class FZ_OT_import_scene(bpy.types.Operator):
+    """Import the PROX scene of the recording (room mesh, world frame) and its colour camera"""
+
+    bl_idname = "fz.import_scene"
+    bl_label = "Import Scene"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filepath: StringProperty(
+        name="Scene .ply", subtype="FILE_PATH", default="", options={"SKIP_SAVE"},
+        description="A scene mesh (.ply, world frame) to import instead of the dataset's")
+    filter_glob: StringProperty(default="*.ply", options={"HIDDEN"})
+    cam2world_path: StringProperty(
+        name="cam2world", subtype="FILE_PATH", default="", options={"SKIP_SAVE"},
+        description="The scene's cam2world json (4x4, colour camera -> world); "
+                    "empty: ../cam2world/<scene>.json next to the .ply")
+    use_file_browser: BoolProperty(default=False, options={"HIDDEN", "SKIP_SAVE"})
+
+    @classmethod
+    def poll(cls, context):
+        return common.object_mode_poll(context)
+
+    def invoke(self, context, event):
+        if self.use_file_browser and not self.filepath:
+            context.window_manager.fileselect_add(self)
+            return {"RUNNING_MODAL"}
+        return self.execute(context)
+
+    def execute(self, context):
+        return common.run_reporting(self, lambda: self._run(context))
+
+    # -- loading (engine) ------------------------------------------------------------------
+    def _from_dataset(self, props, warnings):
+        from ..core.errors import FZError
+
+        ds = common.open_dataset(props.data_root)
+        rec = common.require_recording(props)
+        ds.recording_dir(rec)
+        scene = ds.load_scene(ds.scene_name(rec))
+        calib = ds.calibration()
+        color_path = None
+        try:
+            frame = ds.select(rec, props.frames)[0]
+            color_path = ds.color_path(rec, frame)
+            if not color_path.is_file():
+                warnings.append(f"{color_path}: colour image not found, the camera has no background")
+                color_path = None
+        except FZError as e:  # a bad frame selection only costs the background image
+            warnings.append(f"no background image ({e})")
+        return scene, calib.color_intrinsics, color_path, rec
+
+    def _from_file(self, props, warnings):
+        from ..core.data.calibration import load_calibration
+
+        ply = Path(common.abspath(self.filepath))
+        if self.cam2world_path:
+            c2w = Path(common.abspath(self.cam2world_path))
+        else:
+            guesses = [ply.parent.parent / "cam2world" / f"{ply.stem}.json", ply.with_suffix(".json")]
+            c2w = next((g for g in guesses if g.is_file()), None)
+            if c2w is None:
+                warnings.append(f"no cam2world json found for {ply.name} (looked for "
+                                + ", ".join(str(g) for g in guesses) + "): no camera")
+        scene = _load_scene_file(ply, c2w)
+        intrinsics = None
+        if scene.cam2world is not None:
+            calib_dir = ply.parent.parent / "calibration"
+            if (calib_dir / "Color.json").is_file():
+                intrinsics = load_calibration(calib_dir).color_intrinsics
+            else:
+                ds = common.open_dataset_quiet(props.data_root)
+                if ds is not None:
+                    intrinsics = ds.calibration().color_intrinsics
+                else:
+                    warnings.append(f"no calibration found ({calib_dir} or the data root): no camera")
+        return scene, intrinsics, None, ""
+
+    # -- building (Blender) ----------------------------------------------------------------
+    def _run(self, context):
+        props = scene_props(context)
+        warnings: list[str] = []
+        if self.filepath:
+            scene, intr, color_path, rec = self._from_file(props, warnings)
+        else:
+            scene, intr, color_path, rec = self._from_dataset(props, warnings)
+
+        with convert.Builder(context.scene) as b:
+            coll = convert.new_collection(b, f"FZ {scene.name}")
+            coll["fz_scene"] = scene.name
+            mat = convert.material(b, SCENE_MATERIAL, SCENE_COLOR)
+            room = convert.mesh_object(b, scene.name, scene.vertices, scene.faces, mat, kind="scene")
+            room["fz_scene"] = scene.name
+            room["fz_source"] = str(scene.path)
+            b.link_object(room, coll)
+            cam = None
+            if scene.cam2world is not None and intr is not None:
+                cam = convert.camera_object(b, f"{scene.name} camera", scene.cam2world, intr.fx, intr.fy,
+                                            intr.cx, intr.cy, intr.width, intr.height)
+                cam["fz_scene"] = scene.name
+                cam["fz_recording"] = rec
+                b.link_object(cam, coll)
+                if color_path is not None:
+                    img = convert.camera_background(b, cam, str(color_path), flip_x=True)
+                    if img is None:
+                        warnings.append(f"{color_path}: cannot read the colour image, the camera has no background")
+            b.link_collection(coll)
+            if cam is not None:
+                convert.match_render_to_camera(b, context.scene, cam, intr.fx, intr.fy, intr.width, intr.height)
+
+        for w in warnings:
+            self.report({"WARNING"}, w)
+        what = f"{len(scene.vertices)} vertices, {len(scene.faces)} faces"
+        self.report({"INFO"}, f"Imported scene {scene.name} ({what})" + (" with its camera" if cam else ""))
+        return {"FINISHED"}

@@ -1,0 +1,717 @@
+"""Test harness for the Blender extension: a tiny PROX-layout fixture and a child process that
+registers the extension with the bpy module, runs its operators headless and reports facts.
+
+Why a child process: there is one Blender per process (bpy cannot be restarted), and a process
+that exits with classes still registered can hang (see blender-notes). The child registers the
+extension the way Blender installs extensions (a user repository whose folder holds a link named
+``fz_blender_addon`` to the source folder, then ``addon_utils.enable("bl_ext.dev.fz_blender_addon")``),
+runs every check, unregisters, and writes what it saw to a JSON file; the pytest side
+(``tests/test_blender_extension.py``) asserts on that JSON. Run it by hand with::
+
+    .venv/bin/python tests/blender_harness.py [WORK_DIR]
+
+The child only *reports* (values, error messages, counts); it asserts nothing itself, so one run
+shows every problem at once.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+REPO_NAME = "dev"
+EXTENSION_ID = "fz_blender_addon"
+MODULE = f"bl_ext.{REPO_NAME}.{EXTENSION_ID}"
+
+# -- the fixture: a tiny PROX-layout dataset --------------------------------------------------
+COLOR_W, COLOR_H = 1920, 1080
+DEPTH_W, DEPTH_H = 512, 424
+COLOR_K = [[1060.53, 0.0, 951.30], [0.0, 1060.38, 536.77], [0.0, 0.0, 1.0]]  # Kinect v2 colour (PROX)
+IR_K = [[365.456, 0.0, 254.878], [0.0, 365.456, 205.395], [0.0, 0.0, 1.0]]
+SCENE = "Room"
+REC = "Room_00001_01"  # 3 good frames
+REC_PARTIAL = "Room_00001_02"  # frame 0 good, frame 1 with an unreadable depth png, frame 2 nobody
+REC_NO_SCENE = "Nowhere_00001_01"  # its scene has no ply and no cam2world
+ROOM_EXTENTS = (4.0, 5.0, 2.6)  # box room, metres, world frame (z up, floor at z = 0)
+BODY_DEPTH_M, WALL_DEPTH_M = 2.0, 3.2
+BODY_RGB = (250, 40, 40)  # colour of the body rectangle in the (mirrored) colour image
+BODY_RECT = (820, 300, 1000, 760)  # (u0, v0, u1, v1) mirrored colour pixels of frame 0's mask
+BODY_SHIFT_PX = 60  # each later frame moves the body right by this many (mirrored) pixels ...
+BODY_GROW_PX = 30  # ... and widens it by this many, so every frame has its own point count
+
+
+def frame_name(i: int) -> str:
+    """PROX-style frame name (``s001_frame_00001__00.00.00.033`` for i = 1)."""
+    ms = int(round(i * 33.3))
+    return f"s001_frame_{i:05d}__00.00.{ms // 1000:02d}.{ms % 1000:03d}"
+
+
+def _rot_x(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def cam2world() -> np.ndarray:
+    """(4, 4) colour camera (OpenCV: x right, y down, z forward) -> world (z up): the camera
+    stands at (0.3, -2.2, 1.4), looks along +y, turned 10 degrees left and tilted 15 degrees down."""
+    base = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # columns: camera axes in world
+    r = _rot_z(np.radians(10.0)) @ base @ _rot_x(np.radians(-15.0))
+    m = np.eye(4)
+    m[:3, :3] = r
+    m[:3, 3] = (0.3, -2.2, 1.4)
+    return m
+
+
+def body_rect(i: int) -> tuple[int, int, int, int]:
+    u0, v0, u1, v1 = BODY_RECT
+    return (u0 + BODY_SHIFT_PX * i, v0, u1 + (BODY_SHIFT_PX + BODY_GROW_PX) * i, v1)
+
+
+def _write_json(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj))
+
+
+def _calibration() -> tuple[dict, dict]:
+    view = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]]
+    color = {"camera_mtx": COLOR_K, "k": [0.0] * 5, "view_mtx": view, "R": [0.0, 0.0, 0.0], "T": [0.0, 0.0, 0.0],
+             "f": [COLOR_K[0][0], COLOR_K[1][1]], "c": [COLOR_K[0][2], COLOR_K[1][2]]}
+    ir = {"camera_mtx": IR_K, "k": [0.0] * 5, "view_mtx": view, "R": [0.0, 0.0, 0.0], "T": [0.0, 0.0, 0.0],
+          "f": [IR_K[0][0], IR_K[1][1]], "c": [IR_K[0][2], IR_K[1][2]]}
+    return color, ir
+
+
+def _frame_images(i: int):
+    """(colour RGB, depth uint16, mask uint8) of frame i, all in the *mirrored* frame."""
+    u0, v0, u1, v1 = body_rect(i)
+    u = np.linspace(0, 160, COLOR_W)[None, :].repeat(COLOR_H, 0)
+    v = np.linspace(0, 160, COLOR_H)[:, None].repeat(COLOR_W, 1)
+    color = np.stack([u, v, np.full_like(u, 90)], axis=-1).astype(np.uint8)
+    color[v0:v1, u0:u1] = BODY_RGB
+    mask = np.full((COLOR_H, COLOR_W), 255, np.uint8)
+    mask[v0:v1, u0:u1] = 0
+    # Depth: a wall, and the body plane over a depth-pixel box that covers the mask with a margin
+    # (colour and IR cameras share their centre here: view_mtx = [I|0]).
+    kc, kd = np.asarray(COLOR_K), np.asarray(IR_K)
+    du = lambda uc: int((uc - kc[0, 2]) / kc[0, 0] * kd[0, 0] + kd[0, 2])  # noqa: E731
+    dv = lambda vc: int((vc - kc[1, 2]) / kc[1, 1] * kd[1, 1] + kd[1, 2])  # noqa: E731
+    depth = np.full((DEPTH_H, DEPTH_W), int(WALL_DEPTH_M * 8000), np.uint16)
+    depth[dv(v0) - 4:dv(v1) + 4, du(u0) - 4:du(u1) + 4] = int(BODY_DEPTH_M * 8000)
+    return color, depth, mask
+
+
+def _keypoints(i: int) -> dict:
+    u0, v0, u1, v1 = body_rect(i)
+    rng = np.random.default_rng(i)
+    xy = np.stack([rng.uniform(u0 + 10, u1 - 10, 25), rng.uniform(v0 + 10, v1 - 10, 25)], axis=1)
+    pose = np.hstack([xy, np.full((25, 1), 0.8)])
+    return {"version": 1.3, "people": [{"person_id": [-1], "pose_keypoints_2d": pose.ravel().tolist(),
+                                        "face_keypoints_2d": [], "hand_left_keypoints_2d": [],
+                                        "hand_right_keypoints_2d": [], "gender_gt": "female"}]}
+
+
+def _write_frame(root: Path, rec: str, i: int, empty_mask: bool = False) -> None:
+    import cv2
+
+    name = frame_name(i + 1)
+    color, depth, mask = _frame_images(i)
+    if empty_mask:
+        mask[:] = 255
+    r = root / "recordings" / rec
+    for sub in ("Color", "Depth", "BodyIndexColor"):
+        (r / sub).mkdir(parents=True, exist_ok=True)
+    # On disk the Kinect images are not mirrored: flip what the reader will flip back.
+    assert cv2.imwrite(str(r / "Color" / f"{name}.jpg"), cv2.flip(color[:, :, ::-1], 1), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    assert cv2.imwrite(str(r / "Depth" / f"{name}.png"), cv2.flip(depth, 1))
+    assert cv2.imwrite(str(r / "BodyIndexColor" / f"{name}.png"), cv2.flip(mask, 1))
+    _write_json(root / "keypoints" / rec / f"{name}_keypoints.json", _keypoints(i))
+
+
+def build_fixture(root) -> Path:
+    """Write the tiny dataset under ``root`` (see the constants above); returns ``root``."""
+    import trimesh
+
+    root = Path(root)
+    color, ir = _calibration()
+    _write_json(root / "calibration" / "Color.json", color)
+    _write_json(root / "calibration" / "IR.json", ir)
+    box = trimesh.creation.box(extents=ROOM_EXTENTS)
+    box.apply_translation((0.0, 0.0, ROOM_EXTENTS[2] / 2))
+    (root / "scenes").mkdir(parents=True, exist_ok=True)
+    box.export(root / "scenes" / f"{SCENE}.ply")
+    _write_json(root / "cam2world" / f"{SCENE}.json", cam2world().tolist())
+    for i in range(3):
+        _write_frame(root, REC, i)
+    _write_frame(root, REC_PARTIAL, 0)
+    _write_frame(root, REC_PARTIAL, 1)
+    (root / "recordings" / REC_PARTIAL / "Depth" / f"{frame_name(2)}.png").write_bytes(b"not a png")
+    _write_frame(root, REC_PARTIAL, 2, empty_mask=True)
+    _write_frame(root, REC_NO_SCENE, 0)
+    return root
+
+
+# -- running the child -----------------------------------------------------------------------
+def run_harness(work_dir, timeout: float = 150.0) -> dict:
+    """Build the fixture under ``work_dir``, run the Blender checks in a child process and
+    return ``{"returncode", "seconds", "stdout", "stderr", "facts"}`` (facts: the child's JSON,
+    or None when it wrote none)."""
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    data = build_fixture(work / "data")
+    return _run_child(["--child", str(data), str(work)], work, work / "facts.json", timeout)
+
+
+def _run_child(args: list[str], work: Path, out: Path, timeout: float) -> dict:
+    """Run this file with ``args`` + ``out`` in a child process; collect the JSON it writes."""
+    if out.exists():
+        out.unlink()
+    t0 = time.monotonic()
+    try:
+        proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), *args, str(out)],
+                              cwd=str(work), capture_output=True, text=True, timeout=timeout)
+        rc, stdout, stderr = proc.returncode, proc.stdout, proc.stderr
+    except subprocess.TimeoutExpired as e:
+        rc = "timeout"
+        stdout = e.stdout.decode(errors="replace") if isinstance(e.stdout, bytes) else (e.stdout or "")
+        stderr = e.stderr.decode(errors="replace") if isinstance(e.stderr, bytes) else (e.stderr or "")
+    facts = json.loads(out.read_text()) if out.is_file() else None
+    return {"returncode": rc, "seconds": time.monotonic() - t0, "stdout": stdout[-6000:],
+            "stderr": stderr[-6000:], "facts": facts}
+
+
+# -- the child: everything below runs with bpy ------------------------------------------------
+class _FakeLayout:
+    """Stands in for ``UILayout`` to run a panel's ``draw`` headless; records props and operators."""
+
+    def __init__(self, log):
+        self._log = log
+
+    def _sub(self, *args, **kwargs):
+        return _FakeLayout(self._log)
+
+    row = column = box = split = grid_flow = column_flow = _sub
+
+    def prop(self, data, prop, **kwargs):
+        self._log.append(["prop", prop, hasattr(data, prop)])
+
+    def operator(self, idname, **kwargs):
+        props = _FakeOperatorProps()
+        self._log.append(["operator", idname, props.assigned])
+        return props
+
+    def label(self, **kwargs):
+        self._log.append(["label", kwargs.get("text", "")])
+
+    def separator(self, **kwargs):
+        pass
+
+    def __getattr__(self, name):  # prop_search, menu, popover, template_*...: record, draw nothing
+        def other(*args, **kwargs):
+            self._log.append(["other", name])
+            return _FakeLayout(self._log)
+        return other
+
+
+class _FakeOperatorProps:
+    def __init__(self):
+        object.__setattr__(self, "assigned", [])
+
+    def __setattr__(self, name, value):
+        self.assigned.append(name)
+
+
+def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one long, linear script
+    os.environ["BLENDER_USER_RESOURCES"] = str(work / "blender_user")  # before bpy is imported
+    facts: dict = {"errors": {}, "timings": {}}
+    t_start = time.monotonic()
+
+    def save():
+        facts["timings"]["total"] = time.monotonic() - t_start
+        out.write_text(json.dumps(facts, indent=1, default=str))
+
+    import bpy  # noqa: I001 - bpy first: it puts Blender's own modules (addon_utils) on the path
+    import addon_utils
+    from mathutils import Vector
+    from bpy_extras.object_utils import world_to_camera_view
+
+    facts["timings"]["import_bpy"] = time.monotonic() - t_start
+    facts["blender"] = bpy.app.version_string
+    repo = work / "repo"
+    repo.mkdir(parents=True, exist_ok=True)
+    link = repo / EXTENSION_ID
+    if not link.exists():
+        link.symlink_to(ROOT, target_is_directory=True)
+    bpy.context.preferences.extensions.repos.new(name=REPO_NAME, module=REPO_NAME, custom_directory=str(repo),
+                                                 source="USER")
+
+    def step(name):
+        """Decorator: run a check now, store its facts (or its traceback) under ``name``."""
+        def wrap(fn):
+            t0 = time.monotonic()
+            try:
+                facts[name] = fn()
+            except Exception:
+                facts["errors"][name] = traceback.format_exc()
+            facts["timings"][name] = time.monotonic() - t0
+            save()
+            return fn
+        return wrap
+
+    scene = bpy.context.scene
+
+    def counts():
+        return {"objects": len(bpy.data.objects), "meshes": len(bpy.data.meshes), "cameras": len(bpy.data.cameras),
+                "images": len(bpy.data.images), "materials": len(bpy.data.materials),
+                "collections": len(bpy.data.collections), "node_groups": len(bpy.data.node_groups),
+                "scene_children": len(scene.collection.children), "scene_objects": len(scene.objects),
+                "scene_camera": scene.camera.name if scene.camera else None,
+                "resolution": [scene.render.resolution_x, scene.render.resolution_y],
+                "pixel_aspect": [scene.render.pixel_aspect_x, scene.render.pixel_aspect_y]}
+
+    def call(op, **kwargs):
+        """Run an operator; {'result', 'error'}: bpy raises RuntimeError with the ERROR reports."""
+        try:
+            return {"result": sorted(op(**kwargs)), "error": None}
+        except RuntimeError as e:
+            return {"result": None, "error": str(e)}
+
+    def settings(root=str(data_root), rec=REC, frames="0", method="ours"):
+        p = scene.fz_fit
+        p.data_root, p.recording, p.frames, p.method = root, rec, frames, method
+
+    enabled = {}
+    try:
+        t0 = time.monotonic()
+        mod = addon_utils.enable(MODULE, default_set=True)
+        facts["timings"]["enable"] = time.monotonic() - t0
+        enabled["module"] = getattr(mod, "__name__", None)
+        save()
+        from importlib import import_module
+        convert = sys.modules.get(f"{MODULE}.fz_blender_addon.convert")  # imported by the operators
+        engine = import_module(f"{MODULE}.core.data.prox")  # the engine, as the extension sees it
+
+        @step("registration")
+        def _():
+            prefs = bpy.context.preferences.addons[MODULE].preferences
+            main = getattr(bpy.types, "FZ_PT_main", None)
+            log = []
+            for panel in ("FZ_PT_main", "FZ_PT_import"):
+                getattr(bpy.types, panel).draw(type("P", (), {"layout": _FakeLayout(log)})(), bpy.context)
+            ops = {}
+            for kind, idname, *rest in log:
+                if kind != "operator":
+                    continue
+                group, name = idname.split(".")
+                try:
+                    rna = getattr(getattr(bpy.ops, group), name).get_rna_type()
+                    ops[idname] = {"exists": True, "props_ok": all(a in rna.properties for a in rest[0])}
+                except (KeyError, AttributeError):
+                    ops[idname] = {"exists": False, "props_ok": False}
+            from importlib import import_module
+            paths = import_module(f"{MODULE}.core.paths")
+            props_mod = import_module(f"{MODULE}.fz_blender_addon.properties")
+
+            def _search():
+                settings()
+                found = props_mod._recording_search(scene.fz_fit, bpy.context, "room")
+                settings(root="/no/such/folder")
+                none = props_mod._recording_search(scene.fz_fit, bpy.context, "")
+                return {"found": found, "bad_root": none}
+            return {
+                "module": enabled["module"],
+                "prefs_idname": type(prefs).bl_idname,
+                "prefs": {k: getattr(prefs, k) for k in ("body_model", "smplx_model_dir", "device", "quality")},
+                "prefs_enums": {k: sorted(i.identifier for i in type(prefs).bl_rna.properties[k].enum_items)
+                                for k in ("body_model", "device", "quality")},
+                "scene_props": {k: getattr(scene.fz_fit, k) for k in ("data_root", "recording", "frames", "method")},
+                "method_enum": sorted(i.identifier for i in scene.fz_fit.bl_rna.properties["method"].enum_items),
+                "operators": {n: hasattr(bpy.types, n) for n in ("FZ_OT_import_scene", "FZ_OT_import_frame")},
+                "panel": {"space": main.bl_space_type, "region": main.bl_region_type, "category": main.bl_category},
+                "panel_props": [e[1] for e in log if e[0] == "prop" and e[2]],
+                "panel_bad_props": [e[1] for e in log if e[0] == "prop" and not e[2]],
+                "panel_operators": ops,
+                "cache_dir": str(paths._cache_dir[0]) if paths._cache_dir[0] else None,
+                "fz_cache_env": os.environ.get("FZ_CACHE_DIR"),
+                "user_resources": os.environ["BLENDER_USER_RESOURCES"],
+                "recording_search": _search(),
+            }
+
+        # -- failures first, on the untouched start-up scene: nothing may be left behind ----------
+        def failing(name, op, setup=None, patch=None, **kwargs):
+            before = counts()
+            undo = patch() if patch else None
+            try:
+                res = call(op, **kwargs)
+            finally:
+                if undo:
+                    undo()
+            after = counts()
+            res["left_behind"] = {k: [before[k], after[k]] for k in before if before[k] != after[k]}
+            facts.setdefault("failures", {})[name] = res
+            save()
+
+        @step("failure_setup")
+        def _():
+            from importlib import import_module
+            return {"convert_module": convert is not None, "engine_module": engine is not None,
+                    "errors_module": import_module(f"{MODULE}.core.errors").__name__}
+
+        settings(root="")
+        failing("empty_root_scene", bpy.ops.fz.import_scene)
+        failing("empty_root_frame", bpy.ops.fz.import_frame)
+        settings(root=str(data_root / "no_such_folder"))
+        failing("wrong_folder_scene", bpy.ops.fz.import_scene)
+        failing("wrong_folder_frame", bpy.ops.fz.import_frame)
+        settings(root=str(data_root / "recordings"))
+        failing("not_a_dataset", bpy.ops.fz.import_scene)
+        settings(rec=REC_NO_SCENE)
+        failing("missing_scene", bpy.ops.fz.import_scene)
+        failing("missing_cam2world_frame", bpy.ops.fz.import_frame)
+        settings(rec="NoSuchRecording_00001_01")
+        failing("missing_recording_scene", bpy.ops.fz.import_scene)
+        failing("missing_recording_frame", bpy.ops.fz.import_frame)
+        settings(frames="99")
+        failing("frame_out_of_range", bpy.ops.fz.import_frame)
+        settings(frames="not_a_frame")
+        failing("unknown_frame", bpy.ops.fz.import_frame)
+        settings(rec=REC_PARTIAL, frames="1")
+        failing("broken_depth", bpy.ops.fz.import_frame)
+        settings(rec=REC_PARTIAL, frames="2")
+        failing("empty_scan", bpy.ops.fz.import_frame)
+        settings(rec=REC_PARTIAL, frames="1:3")
+        failing("no_frame_loads", bpy.ops.fz.import_frame)
+        settings()
+        failing("missing_ply_file", bpy.ops.fz.import_scene, filepath=str(data_root / "scenes" / "Nope.ply"))
+
+        def patch_attr(owner, attr, replacement):
+            def apply():
+                original = getattr(owner, attr)
+                setattr(owner, attr, replacement(original))
+                return lambda: setattr(owner, attr, original)
+            return apply
+
+        def raising(original):
+            def f(*a, **k):
+                raise RuntimeError("injected failure")
+            return f
+
+        def raising_second(original):
+            calls = []
+
+            def f(*a, **k):
+                calls.append(1)
+                if len(calls) == 2:
+                    raise RuntimeError("injected failure")
+                return original(*a, **k)
+            return f
+
+        def failing_commit(original):
+            def f(b, *a, **k):
+                original(b, *a, **k)
+                b.defer(lambda: (_ for _ in ()).throw(RuntimeError("injected failure at commit")), lambda: None)
+            return f
+
+        if convert is not None:
+            failing("inject_camera", bpy.ops.fz.import_scene, patch=patch_attr(convert, "camera_object", raising))
+            failing("inject_background", bpy.ops.fz.import_scene,
+                    patch=patch_attr(convert, "camera_background", raising))
+            failing("inject_commit", bpy.ops.fz.import_scene,
+                    patch=patch_attr(convert, "match_render_to_camera", failing_commit))
+            settings(frames="0:3")
+            failing("inject_second_scan", bpy.ops.fz.import_frame,
+                    patch=patch_attr(convert, "point_cloud_object", raising_second))
+            settings()
+
+        # -- imports that work -------------------------------------------------------------------
+        ds = engine.ProxDataset(data_root)
+        frames = ds.frames(REC)
+
+        @step("import_scene")
+        def _():
+            import trimesh
+
+            settings(frames="1")
+            before = counts()
+            res = call(bpy.ops.fz.import_scene)
+            coll = scene.collection.children.get(f"FZ {SCENE}")
+            objs = {o.name: o.type for o in coll.objects} if coll else {}
+            room = bpy.data.objects.get(SCENE)
+            cam = bpy.data.objects.get(f"{SCENE} camera")
+            ref = trimesh.load(str(data_root / "scenes" / f"{SCENE}.ply"), process=False, force="mesh")
+            verts = np.zeros(len(room.data.vertices) * 3, np.float32)
+            room.data.vertices.foreach_get("co", verts)
+            c2w = np.asarray(ds.cam2world(SCENE))
+            cam_m = np.array(cam.matrix_world)
+            bg = cam.data.background_images[0] if len(cam.data.background_images) else None
+            img = bg.image if bg else None
+            # Look through the camera: project frame 1's scan (world frame) with Blender's camera and
+            # compare with the pinhole projection of the same points in the colour-camera frame.
+            frame = ds.load_frame(REC, frames[1])
+            kmat = np.asarray(COLOR_K)
+            uv_cv = (frame.scan_cam @ kmat.T)[:, :2] / frame.scan_cam[:, 2:3]
+            sel = np.linspace(0, len(frame.scan_world) - 1, 400).astype(int)
+            uv_bl = []
+            for p in frame.scan_world[sel]:
+                x, y, _z = world_to_camera_view(scene, cam, Vector(p.tolist()))
+                uv_bl.append([x * COLOR_W - 0.5, (1.0 - y) * COLOR_H - 0.5])
+            uv_bl = np.asarray(uv_bl)
+            on_mask = frame.mask[np.clip(np.round(uv_bl[:, 1]).astype(int), 0, COLOR_H - 1),
+                                 np.clip(np.round(uv_bl[:, 0]).astype(int), 0, COLOR_W - 1)]
+            # The file on disk is not mirrored: under the projected points, its *mirrored* pixels
+            # must be the body's colour, which is why the background is shown with use_flip_x.
+            body_hits = None
+            if img is not None:
+                px = np.zeros(img.size[0] * img.size[1] * 4, np.float32)
+                img.pixels.foreach_get(px)
+                px = px.reshape(img.size[1], img.size[0], 4)  # Blender rows: bottom to top
+                cols = (COLOR_W - 1 - np.round(uv_bl[:, 0])).astype(int)
+                rows = (COLOR_H - 1 - np.round(uv_bl[:, 1])).astype(int)
+                rgb = px[rows, cols, :3]
+                body_hits = float(np.mean((rgb[:, 0] > 0.8) & (rgb[:, 1] < 0.3)))
+            return {
+                "call": res, "before": before, "after": counts(),
+                "collection": coll.name if coll else None, "objects": objs,
+                "room_vertices": len(room.data.vertices), "room_faces": len(room.data.polygons),
+                "ref_vertices": len(ref.vertices), "ref_faces": len(ref.faces),
+                "room_vertex_error": float(np.abs(verts.reshape(-1, 3) - np.asarray(ref.vertices)).max()),
+                "room_matrix_identity": bool(np.allclose(np.array(room.matrix_world), np.eye(4))),
+                "room_materials": [m.name for m in room.data.materials],
+                "camera_type": cam.type, "scene_camera": scene.camera.name if scene.camera else None,
+                "lens": cam.data.lens, "sensor_width": cam.data.sensor_width, "sensor_fit": cam.data.sensor_fit,
+                "shift": [cam.data.shift_x, cam.data.shift_y],
+                "intrinsics": dict(cam.data["fz_intrinsics"]),
+                "camera_position_error": float(np.abs(cam_m[:3, 3] - c2w[:3, 3]).max()),
+                "camera_view_dir_error": float(np.abs(-cam_m[:3, 2] - c2w[:3, 2]).max()),  # Blender looks down -z
+                "camera_up_error": float(np.abs(cam_m[:3, 1] + c2w[:3, 1]).max()),  # Blender +y = OpenCV -y
+                "resolution": [scene.render.resolution_x, scene.render.resolution_y],
+                "background": None if bg is None else {
+                    "image": img.name if img else None, "filepath": bpy.path.abspath(img.filepath) if img else None,
+                    "size": list(img.size) if img else None, "flip_x": bg.use_flip_x,
+                    "frame_method": bg.frame_method, "shown": cam.data.show_background_images},
+                "expected_background": str(ds.color_path(REC, frames[1])),
+                "projection_points": len(sel),
+                "projection_error_px": float(np.abs(uv_bl - uv_cv[sel]).max()),
+                "projected_on_mask": float(on_mask.mean()),
+                "background_body_hits": body_hits,
+            }
+
+        @step("import_frame")
+        def _():
+            settings(frames="0")
+            before = counts()
+            res = call(bpy.ops.fz.import_frame)
+            frame = ds.load_frame(REC, frames[0])
+            coll = scene.collection.children.get(f"FZ {REC}")
+            obj = bpy.data.objects.get(f"{REC} {frames[0]}")
+            mesh = obj.data
+            co = np.zeros(len(mesh.vertices) * 3, np.float32)
+            mesh.vertices.foreach_get("co", co)
+            attr = mesh.color_attributes.get("Col")
+            col = np.zeros(len(mesh.vertices) * 4, np.float32)
+            if attr is not None:
+                attr.data.foreach_get("color_srgb", col)
+            mods = [(m.type, m.node_group.name if m.type == "NODES" and m.node_group else None) for m in obj.modifiers]
+            dg = bpy.context.evaluated_depsgraph_get()
+            instances = [(i.object.type, len(i.object.data.points)) for i in dg.object_instances
+                         if i.object.original == obj and i.object.type == "POINTCLOUD"]
+            return {
+                "call": res, "before": before, "after": counts(),
+                "collection": coll.name if coll else None, "in_collection": obj.name in coll.objects if coll else False,
+                "object": obj.name, "type": obj.type, "vertices": len(mesh.vertices), "edges": len(mesh.edges),
+                "faces": len(mesh.polygons), "scan_points": int(len(frame.scan_world)),
+                "vertex_error": float(np.abs(co.reshape(-1, 3) - frame.scan_world).max()),
+                "matrix_identity": bool(np.allclose(np.array(obj.matrix_world), np.eye(4))),
+                "color_attribute": None if attr is None else [attr.data_type, attr.domain],
+                "color_error": float(np.abs(col.reshape(-1, 4)[:, :3] - frame.scan_colors).max()),
+                "materials": [m.name for m in mesh.materials],
+                "material_uses_attribute": any(n.type == "ATTRIBUTE" and n.attribute_name == "Col"
+                                               for n in mesh.materials[0].node_tree.nodes) if mesh.materials else False,
+                "modifiers": mods, "evaluated_pointclouds": instances,
+                "props": {k: obj.get(k) for k in ("fz_recording", "fz_frame", "fz_scene", "fz_kind")},
+            }
+
+        @step("import_frame_range")
+        def _():
+            settings(frames="0:3")
+            before = counts()
+            res = call(bpy.ops.fz.import_frame)
+            coll = scene.collection.children.get(f"FZ {REC}")
+            got = {}
+            for i, name in enumerate(frames[:3]):
+                obj = bpy.data.objects.get(f"{REC} {name}.001") or bpy.data.objects.get(f"{REC} {name}")
+                got[name] = {"vertices": len(obj.data.vertices) if obj else None,
+                             "scan_points": int(len(ds.load_frame(REC, name).scan_world))}
+            return {"call": res, "before": before, "after": counts(), "frames": got,
+                    "collection_objects": len(coll.objects) if coll else None,
+                    "collections_named_rec": sum(1 for c in bpy.data.collections if c.name.startswith(f"FZ {REC}"))}
+
+        @step("import_frame_partial")
+        def _():
+            settings(rec=REC_PARTIAL, frames="0:2")
+            before = counts()
+            res = call(bpy.ops.fz.import_frame)
+            coll = scene.collection.children.get(f"FZ {REC_PARTIAL}")
+            return {"call": res, "before": before, "after": counts(),
+                    "objects": sorted(o.name for o in coll.objects) if coll else None,
+                    "expected": [f"{REC_PARTIAL} {ds.frames(REC_PARTIAL)[0]}"]}
+
+        @step("import_scene_file")
+        def _():
+            settings(root="", rec="")
+            before = counts()
+            res_guess = call(bpy.ops.fz.import_scene, filepath=str(data_root / "scenes" / f"{SCENE}.ply"))
+            mid = counts()
+            res_explicit = call(bpy.ops.fz.import_scene, filepath=str(data_root / "scenes" / f"{SCENE}.ply"),
+                                cam2world_path=str(data_root / "cam2world" / f"{SCENE}.json"))
+            colls = [c.name for c in scene.collection.children if c.name.startswith(f"FZ {SCENE}")]
+            cams = [o.name for o in bpy.data.objects if o.type == "CAMERA" and o.get("fz_scene") == SCENE]
+            return {"guess": res_guess, "explicit": res_explicit, "before": before, "mid": mid, "after": counts(),
+                    "collections": colls, "cameras": cams}
+
+        @step("camera_unit")
+        def _():
+            """convert.camera_object alone, with exaggerated, non-square intrinsics."""
+            rng = np.random.default_rng(3)
+            fx, fy, cx, cy, w, h = 900.0, 1250.0, 700.3, 310.8, 1600, 900
+            c2w = np.eye(4)
+            c2w[:3, :3] = _rot_z(0.7) @ _rot_x(2.0)
+            c2w[:3, 3] = (1.0, 2.0, 0.5)
+            saved = counts()
+            with convert.Builder(scene) as b:
+                cam = convert.camera_object(b, "unit camera", c2w, fx, fy, cx, cy, w, h)
+                coll = convert.new_collection(b, "unit")
+                b.link_object(cam, coll)
+                b.link_collection(coll)
+                convert.match_render_to_camera(b, scene, cam, fx, fy, w, h)
+            pts_cam = np.stack([rng.uniform(-1, 1, 200), rng.uniform(-1, 1, 200), rng.uniform(1, 4, 200)], axis=1)
+            pts_world = pts_cam @ c2w[:3, :3].T + c2w[:3, 3]
+            uv_cv = np.stack([fx * pts_cam[:, 0] / pts_cam[:, 2] + cx, fy * pts_cam[:, 1] / pts_cam[:, 2] + cy], axis=1)
+            uv_bl = []
+            for p in pts_world:
+                x, y, _z = world_to_camera_view(scene, cam, Vector(p.tolist()))
+                uv_bl.append([x * w - 0.5, (1.0 - y) * h - 0.5])
+            err = float(np.abs(np.asarray(uv_bl) - uv_cv).max())
+            bpy.data.batch_remove([cam, cam.data, coll])
+            return {"projection_error_px": err, "saved": saved}
+
+        @step("render")
+        def _():
+            """A tiny Cycles render through the imported camera: the scan's points must show up."""
+            cam = bpy.data.objects.get(f"{SCENE} camera")
+            scene.camera = cam
+            render = scene.render
+            render.resolution_x, render.resolution_y = COLOR_W, COLOR_H
+            render.pixel_aspect_x = render.pixel_aspect_y = 1.0
+            render.resolution_percentage = 5
+            render.engine = "CYCLES"
+            scene.cycles.samples = 1
+            scene.cycles.device = "CPU"
+            render.film_transparent = True
+            hidden = []
+            for o in scene.objects:
+                if o.get("fz_kind") != "scan" or o.get("fz_frame") != frames[0]:
+                    hidden.append(o)
+                    o.hide_render = True
+            render.filepath = str(work / "render.png")
+            render.image_settings.file_format = "PNG"
+            render.image_settings.color_mode = "RGBA"
+            t0 = time.monotonic()
+            bpy.ops.render.render(write_still=True)
+            seconds = time.monotonic() - t0
+            for o in hidden:
+                o.hide_render = False
+            img = bpy.data.images.load(str(work / "render.png"))
+            px = np.zeros(img.size[0] * img.size[1] * 4, np.float32)
+            img.pixels.foreach_get(px)
+            alpha = px.reshape(-1, 4)[:, 3]
+            bpy.data.images.remove(img)
+            return {"seconds": seconds, "size": [int(COLOR_W * 0.05), int(COLOR_H * 0.05)],
+                    "covered_pixels": int((alpha > 0.5).sum())}
+    except Exception:
+        facts["errors"]["child"] = traceback.format_exc()
+    finally:
+        t0 = time.monotonic()
+        try:
+            addon_utils.disable(MODULE, default_set=True)
+        except Exception:
+            facts["errors"]["disable"] = traceback.format_exc()
+        facts["timings"]["disable"] = time.monotonic() - t0
+        still = [n for n in dir(bpy.types) if n.startswith(("FZ_OT_", "FZ_PT_", "FZ_Scene", "FZ_Addon"))]
+        try:
+            bpy.ops.fz.import_scene.get_rna_type()
+            op_gone = False
+        except (KeyError, AttributeError):
+            op_gone = True
+        facts["unregistered"] = {
+            "classes_left": still, "operator_gone": op_gone,
+            "scene_pointer_left": hasattr(bpy.types.Scene, "fz_fit"),
+            "addon_left": MODULE in bpy.context.preferences.addons,
+        }
+        save()
+
+
+def _child_zip(zip_path: Path, data_root: Path, work: Path, out: Path) -> None:
+    """Install a built zip the way a user does (Install from Disk), use it, disable it."""
+    os.environ["BLENDER_USER_RESOURCES"] = str(work / "blender_user_zip")
+    facts: dict = {"errors": {}}
+    import bpy  # noqa: I001
+    import addon_utils
+
+    module = f"bl_ext.user_default.{EXTENSION_ID}"
+    try:
+        facts["install"] = sorted(bpy.ops.extensions.package_install_files(
+            filepath=str(zip_path), repo="user_default", enable_on_install=True))
+        facts["enabled"] = module in bpy.context.preferences.addons
+        facts["prefs_idname"] = type(bpy.context.preferences.addons[module].preferences).bl_idname
+        p = bpy.context.scene.fz_fit
+        p.data_root, p.recording, p.frames = str(data_root), REC, "0"
+        facts["import_scene"] = sorted(bpy.ops.fz.import_scene())
+        facts["import_frame"] = sorted(bpy.ops.fz.import_frame())
+        facts["objects"] = sorted(o.name for o in bpy.context.scene.objects if o.get("fz_kind"))
+        facts["engine_file"] = sys.modules[f"{module}.core.data.prox"].__file__
+    except Exception:
+        facts["errors"]["child"] = traceback.format_exc()
+    finally:
+        try:
+            addon_utils.disable(module, default_set=True)
+        except Exception:
+            facts["errors"]["disable"] = traceback.format_exc()
+        facts["classes_left"] = [n for n in dir(bpy.types) if n.startswith(("FZ_OT_", "FZ_PT_"))]
+        out.write_text(json.dumps(facts, indent=1, default=str))
+
+
+def run_zip_install(zip_path, work_dir, timeout: float = 120.0) -> dict:
+    """Install ``zip_path`` into a fresh Blender user folder in a child process and import a
+    scene and a frame of the fixture with it; returns like ``run_harness``."""
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    data = work / "data" if (work / "data").is_dir() else build_fixture(work / "data")
+    return _run_child(["--child-zip", str(zip_path), str(data), str(work)], work, work / "zip_facts.json", timeout)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 5 and sys.argv[1] == "--child":
+        _child(Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]))
+    elif len(sys.argv) == 6 and sys.argv[1] == "--child-zip":
+        _child_zip(Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]), Path(sys.argv[5]))
+    else:
+        import tempfile
+
+        work = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(tempfile.mkdtemp(prefix="fz_blender_"))
+        result = run_harness(work)
+        print(json.dumps(result["facts"], indent=1))
+        print("returncode:", result["returncode"], "seconds: %.1f" % result["seconds"], "work:", work)
+        if result["returncode"] != 0:
+            print(result["stderr"], file=sys.stderr)
