@@ -23,39 +23,6 @@ SCENE_MATERIAL = "FZ scene"
 SCENE_COLOR = (0.72, 0.72, 0.70)
 
 
-def _load_scene_file(ply_path: Path, cam2world_path: Path | None):
-    """A scene ``.ply`` (world frame) and optionally its cam2world json -> ``core`` Scene.
-
-    Mirrors ``ProxDataset.load_scene`` for files outside a dataset (see the report: this belongs
-    in ``core.data``)."""
-    import numpy as np
-    import trimesh
-
-    from ..core.data.calibration import read_json
-    from ..core.data.types import Scene
-    from ..core.errors import InputFileError
-
-    if not ply_path.is_file():
-        raise InputFileError(ply_path, "file not found")
-    try:
-        mesh = trimesh.load(str(ply_path), process=False, force="mesh")
-    except Exception as e:
-        raise InputFileError(ply_path, f"cannot read the mesh ({e})") from e
-    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float32).reshape(-1, 3)
-    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-    if len(vertices) == 0 or len(faces) == 0:
-        raise InputFileError(ply_path, "the scene mesh has no triangles")
-    cam2world = None
-    if cam2world_path is not None:
-        try:
-            cam2world = np.asarray(read_json(cam2world_path), dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputFileError(cam2world_path, "cam2world is not a numeric 4x4 array") from None
-        if cam2world.shape != (4, 4) or not np.all(np.isfinite(cam2world)):
-            raise InputFileError(cam2world_path, f"cam2world has shape {cam2world.shape}, expected a finite (4, 4)")
-    return Scene(name=ply_path.stem, vertices=vertices, faces=faces, cam2world=cam2world, sdf=None, path=ply_path)
-
-
 class FZ_OT_import_scene(bpy.types.Operator):
     """Import the PROX scene of the recording (room mesh, world frame) and its colour camera"""
 
@@ -108,6 +75,7 @@ class FZ_OT_import_scene(bpy.types.Operator):
 
     def _from_file(self, props, warnings):
         from ..core.data.calibration import load_calibration
+        from ..core.data.prox import load_scene_file
 
         ply = Path(common.abspath(self.filepath))
         if self.cam2world_path:
@@ -118,7 +86,7 @@ class FZ_OT_import_scene(bpy.types.Operator):
             if c2w is None:
                 warnings.append(f"no cam2world json found for {ply.name} (looked for "
                                 + ", ".join(str(g) for g in guesses) + "): no camera")
-        scene = _load_scene_file(ply, c2w)
+        scene = load_scene_file(ply, c2w)
         intrinsics = None
         if scene.cam2world is not None:
             calib_dir = ply.parent.parent / "calibration"

@@ -101,6 +101,40 @@ def _float_array(value, shape: tuple[int, ...], path: Path, what: str) -> np.nda
 
 
 # -- the dataset -------------------------------------------------------------------------------
+def read_scene_mesh(path) -> tuple[np.ndarray, np.ndarray]:
+    """A scene mesh file (``.ply``, world frame) -> ((V, 3) float32 vertices, (F, 3) int64 faces)."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(path, "file not found")
+    try:
+        mesh = trimesh.load(str(path), process=False, force="mesh")
+    except Exception as e:  # trimesh raises many kinds on a broken file
+        raise InputFileError(path, f"cannot read the mesh ({e})") from e
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float32).reshape(-1, 3)
+    if len(faces) == 0 or len(vertices) == 0:
+        raise InputFileError(path, "the scene mesh has no triangles")
+    return vertices, faces
+
+
+def read_cam2world(path) -> np.ndarray:
+    """(4, 4) float64 from a cam2world json: colour-camera frame -> world frame."""
+    path = Path(path)
+    mat = _float_array(read_json(path), (4, 4), path, "cam2world")
+    if not np.allclose(mat[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
+        raise InputFileError(path, f"cam2world's last row is {mat[3].tolist()}, expected [0, 0, 0, 1]")
+    return mat
+
+
+def load_scene_file(ply_path, cam2world_path=None) -> Scene:
+    """A scene ``.ply`` outside a dataset, with its cam2world json if given (else None)."""
+    vertices, faces = read_scene_mesh(ply_path)
+    cam2world = read_cam2world(cam2world_path) if cam2world_path is not None else None
+    return Scene(name=Path(ply_path).stem, vertices=vertices, faces=faces, cam2world=cam2world, sdf=None, path=Path(ply_path))
+
+
 class ProxDataset:
     """A PROX-layout dataset rooted at ``root``; validates the required folders
     (``recordings/``, ``calibration/``, ``keypoints/``, ``cam2world/``) on construction."""
@@ -217,11 +251,7 @@ class ProxDataset:
     def cam2world(self, scene_name: str) -> np.ndarray:
         """(4, 4) float64 ``cam2world/<scene>.json``: colour-camera frame -> world frame."""
         if scene_name not in self._cam2world:
-            path = self.root / "cam2world" / f"{scene_name}.json"
-            mat = _float_array(read_json(path), (4, 4), path, "cam2world")
-            if not np.allclose(mat[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
-                raise InputFileError(path, f"cam2world's last row is {mat[3].tolist()}, expected [0, 0, 0, 1]")
-            self._cam2world[scene_name] = mat
+            self._cam2world[scene_name] = read_cam2world(self.root / "cam2world" / f"{scene_name}.json")
         return self._cam2world[scene_name].copy()
 
     def load_sdf(self, scene_name: str) -> SDFGrid | None:
@@ -253,21 +283,9 @@ class ProxDataset:
 
     def load_scene(self, scene_name: str) -> Scene:
         """``scenes/<scene>.ply`` (world frame), its ``cam2world`` and its SDF (or None)."""
-        import trimesh
-
-        path = self.root / "scenes" / f"{scene_name}.ply"
-        if not path.is_file():
-            raise InputFileError(path, "file not found")
-        try:
-            mesh = trimesh.load(str(path), process=False, force="mesh")
-        except Exception as e:  # trimesh raises many kinds on a broken file
-            raise InputFileError(path, f"cannot read the mesh ({e})") from e
-        faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-        vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float32).reshape(-1, 3)
-        if len(faces) == 0 or len(vertices) == 0:
-            raise InputFileError(path, "the scene mesh has no triangles")
+        vertices, faces = read_scene_mesh(self.root / "scenes" / f"{scene_name}.ply")
         return Scene(name=scene_name, vertices=vertices, faces=faces, cam2world=self.cam2world(scene_name),
-                     sdf=self.load_sdf(scene_name), path=path)
+                     sdf=self.load_sdf(scene_name), path=self.root / "scenes" / f"{scene_name}.ply")
 
     def body_segments(self) -> dict[str, np.ndarray]:
         """``body_segments/<name>.json`` -> {name: (K,) int64 vertex indices from 'verts_ind'};
