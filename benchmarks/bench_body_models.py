@@ -35,18 +35,26 @@ def time_model(model, batch, reps=20):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--smplx", help="SMPL-X model file or folder (optional)")
+    ap.add_argument("--smplx", help="SMPL-X model file or folder (default: the tests' synthetic SMPL-X file, same sizes)")
     args = ap.parse_args()
     models = [load_body_model("anny")]
     if args.smplx:
         models.append(load_body_model("smplx", model_path=args.smplx))
+    else:  # no licensed file: time the same code on the test suite's synthetic SMPL-X file
+        import tempfile
+
+        sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+        from smplx_synthetic import write_synthetic_smplx
+
+        path = write_synthetic_smplx(Path(tempfile.mkdtemp()) / "SMPLX_NEUTRAL.npz")
+        models.append(load_body_model("smplx", model_path=str(path)))
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
     print("| model | vertices | batch | forward ms | forward+backward ms |")
     print("|---|---|---|---|---|")
     for m in models:
         for b in (1, 8):
             f, fb = time_model(m, b)
-            print(f"| {m.name} | {m.faces.max().item() + 1} | {b} | {f:.2f} | {fb:.2f} |")
+            print(f"| {m.name} | {m.num_vertices} | {b} | {f:.2f} | {fb:.2f} |")
 
 
 if __name__ == "__main__":
