@@ -167,8 +167,9 @@ class AnnyBody(BodyModel):
         self.parts = self._make_parts()
 
     # -- interface ---------------------------------------------------------------------------
-    def forward(self, global_orient=None, transl=None, body_pose=None, betas=None) -> BodyOutput:
-        """See ``BodyModel``. Returns vertices (B, V, 3), joints = Anny's 104 bone heads, BODY_25."""
+    def _run(self, global_orient=None, transl=None, body_pose=None, betas=None):
+        """Anny's raw forward pass plus what maps its frame to the world: (raw output dict,
+        G (B, 4, 4) float32 canonical -> world rigid transform (rotation about the root))."""
         given = {k: v for k, v in dict(global_orient=global_orient, transl=transl, body_pose=body_pose, betas=betas).items() if v is not None}
         B = self.check_params(given)
         zeros = self.zero_params(B)
@@ -184,17 +185,45 @@ class AnnyBody(BodyModel):
         delta = delta.index_put((torch.arange(B)[:, None], self._bone_index[None, :]),
                                 torch.nn.functional.pad(R_joint_anny, (0, 1, 0, 1)) + _hom_corner(bp))
         out = self.anny(pose_parameters=delta, phenotype_kwargs=be + 0.5)
-        verts = out["vertices"] @ C.T  # (B, V, 3) canonical
-        joints = out["bone_poses"][..., :3, 3] @ C.T  # (B, 104, 3)
-        root = out["rest_bone_heads"][:, 0] @ C.T  # (B, 3)
+        root = out["rest_bone_heads"][:, 0] @ C.T  # (B, 3) canonical
         R = axis_angle_to_matrix(go)  # (B, 3, 3)
+        G = torch.zeros(B, 4, 4, dtype=R.dtype, device=R.device)
+        G[:, :3, :3] = R
+        G[:, :3, 3] = root - (R @ root.unsqueeze(-1)).squeeze(-1) + tr
+        G[:, 3, 3] = 1.0
+        return out, G
+
+    def forward(self, global_orient=None, transl=None, body_pose=None, betas=None) -> BodyOutput:
+        """See ``BodyModel``. Returns vertices (B, V, 3), joints = Anny's 104 bone heads, BODY_25."""
+        out, G = self._run(global_orient, transl, body_pose, betas)
+        C = self._to_canon
+        R, t = G[:, :3, :3] @ C, G[:, None, :3, 3]  # Anny frame -> world
 
         def to_world(x):
-            return (x - root[:, None]) @ R.transpose(1, 2) + root[:, None] + tr[:, None]
+            return x @ R.transpose(1, 2) + t
 
-        verts_w = to_world(verts)
-        joints_w = to_world(joints)
+        verts_w = to_world(out["vertices"])
+        joints_w = to_world(out["bone_poses"][..., :3, 3])
         return BodyOutput(vertices=verts_w, joints=joints_w, body25=self._body25(verts_w))
+
+    def skeleton(self, **params) -> dict:
+        """The rig behind the skinning, for armatures (see ``core/body/rig.py``):
+
+        bone_names (J,), parents (J,), rest (B, J, 4, 4) bone matrices at rest (canonical
+        frame, the body at the origin), posed (B, J, 4, 4) bone matrices (world frame), rest
+        vertices (B, V, 3) canonical, and the skinning as (V, K) indices and weights: vertices
+        follow ``sum_k w posed[idx] rest[idx]^-1`` exactly (Anny skins linearly).
+        """
+        with torch.no_grad():
+            out, G = self._run(**params)
+        C4 = torch.eye(4, dtype=G.dtype)
+        C4[:3, :3] = self._to_canon
+        return {
+            "bone_names": list(self.bone_labels), "parents": [int(p) for p in self.anny.bone_parents],
+            "rest": C4 @ out["rest_bone_poses"], "posed": G[:, None] @ C4 @ out["bone_poses"],
+            "rest_vertices": out["rest_vertices"] @ self._to_canon.T,
+            "weight_index": self.anny.vertex_bone_indices.long(), "weights": self.anny.vertex_bone_weights.float(),
+        }
 
     def _body25(self, verts: torch.Tensor) -> torch.Tensor:
         coco = torch.einsum("kv,bvc->bkc", self._kp_regressor, verts)

@@ -477,6 +477,29 @@ class SMPLXBody(BodyModel):
         return BodyOutput(vertices=vertices, joints=joints, body25=joints[:, self.body25_index],
                           extras=extras)
 
+    def skeleton(self, **params) -> dict:
+        """The rig behind the skinning, for armatures (see ``core/body/rig.py``): bone_names,
+        parents, rest (B, J, 4, 4) at rest (canonical frame, shaped joints), posed (B, J, 4, 4)
+        world frame, rest vertices (B, V, 3) shaped, skinning as (V, 4) indices and weights.
+        Pose correctives are not part of an armature: skinning the rest vertices with these
+        matrices reproduces ``forward`` up to them (a few millimetres)."""
+        with torch.no_grad():
+            p = self._complete_params(params)
+            rot = axis_angle_to_matrix(self.full_pose(p))
+            v_shaped = self.v_template + blend_shapes(torch.cat([p["betas"], p["expression"]], 1), self.shapedirs)
+            rest_joints = regress_joints(self.J_regressor, v_shaped)
+            world_rot, joints, _ = rigid_transforms(rot, rest_joints, self.parents)
+        B, J = rot.shape[:2]
+        rest = torch.eye(4).repeat(B, J, 1, 1)
+        rest[..., :3, 3] = rest_joints
+        posed = torch.eye(4).repeat(B, J, 1, 1)
+        posed[..., :3, :3] = world_rot
+        posed[..., :3, 3] = joints + p["transl"].unsqueeze(1)
+        w, idx = self.lbs_weights.topk(4, dim=1)
+        return {"bone_names": list(self.joint_names[:J]), "parents": [int(q) for q in self.parents],
+                "rest": rest, "posed": posed, "rest_vertices": v_shaped,
+                "weight_index": idx, "weights": w / w.sum(1, keepdim=True)}
+
     # -- pose prior support --------------------------------------------------------------------
     def joint_limits(self) -> torch.Tensor:
         """(21, 3, 2) float32 radians: [lower, upper] of each axis-angle component of each body
