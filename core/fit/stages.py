@@ -1,0 +1,197 @@
+"""The energy of one stage: the weighted terms of ``terms.py`` evaluated on the body model.
+
+``FrameContext`` gathers what a frame contributes (keypoints, scan, TSV, camera, scene prep) as
+tensors and indices, once per frame; ``Energy`` combines a stage's weights with it, keeps the
+per-outer-step visibility, and records per-term values and forward times (every evaluation; the
+backward pass is timed as a whole by the caller).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..body.base import CONTACT_PARTS
+from ..body.volume_points import internal_points
+from ..geometry.nearest import NearestIndex
+from . import terms as T
+
+
+@dataclass(eq=False)
+class FrameContext:
+    """Per-frame data for the energies. World frame, metres; keypoints in colour pixels.
+
+    keypoints: (25, 3) tensor or None. kp_weights: (25,). scan: (N, 3) tensor (subsampled,
+    N may be 0) with ``scan_index`` (None when empty); scan_mean_distance: metres from the
+    camera. tsv: (K, 3) tensor or None, with ``tsv_index``. camera_center: (3,) tensor.
+    contact_idx: (C,) long body vertices of the contact parts; nonhead: (V,) bool.
+    """
+
+    model: object
+    prep: object
+    camera: object
+    cfg: dict
+    keypoints: torch.Tensor | None
+    kp_weights: torch.Tensor
+    scan: torch.Tensor
+    scan_index: NearestIndex | None
+    scan_mean_distance: float
+    tsv: torch.Tensor | None
+    tsv_index: NearestIndex | None
+    camera_center: torch.Tensor
+    contact_idx: torch.Tensor
+    nonhead: torch.Tensor
+    faces_np: np.ndarray
+    edges: torch.Tensor = None
+    freezone: object = None
+    flags: list = field(default_factory=list)
+
+
+def make_context(frame, prep, model, cfg, flags, rng) -> FrameContext:
+    """Tensors and k-d trees of a frame (see ``FrameContext``); ``rng`` subsamples the scan."""
+    tcfg = cfg["terms"]
+    kp = None
+    if frame.keypoints is not None:
+        k = np.asarray(frame.keypoints, np.float32).copy()
+        k[~np.isfinite(k).all(1)] = 0.0
+        k[k[:, 2] < float(tcfg.get("min_kp_conf", 0.0)), 2] = 0.0
+        if (k[:, 2] > 0).sum() >= 2:
+            kp = torch.as_tensor(k)
+    scan = np.asarray(frame.scan_world, np.float64).reshape(-1, 3)
+    scan = scan[np.isfinite(scan).all(1)]
+    n = int(tcfg.get("scan_points", 0) or 0)
+    if n and len(scan) > n:
+        scan = scan[np.sort(rng.choice(len(scan), n, replace=False))]
+    cam_c = prep.camera.center_world
+    scan_t = torch.as_tensor(scan, dtype=torch.float32)
+    V = model.faces.max().item() + 1
+    nonhead = torch.ones(V, dtype=torch.bool)
+    nonhead[model.parts["head"]] = False
+    contact = torch.unique(torch.cat([model.parts[p] for p in CONTACT_PARTS]))
+    return FrameContext(
+        model=model, prep=prep, camera=prep.camera, cfg=cfg, keypoints=kp,
+        kp_weights=T.keypoint_weights(tuple(tcfg.get("kp_zero_weight", T.ZERO_WEIGHT_BODY25))),
+        scan=scan_t, scan_index=NearestIndex(scan) if len(scan) else None,
+        scan_mean_distance=float(np.linalg.norm(scan - cam_c, axis=1).mean()) if len(scan) else 0.0,
+        tsv=None, tsv_index=None, camera_center=torch.as_tensor(cam_c, dtype=torch.float32),
+        contact_idx=contact, nonhead=nonhead, faces_np=model.faces.cpu().numpy(),
+        edges=unique_edges(model.faces), flags=flags)
+
+
+def unique_edges(faces: torch.Tensor) -> torch.Tensor:
+    """(E, 2) long unique undirected edges of a triangle mesh (F, 3)."""
+    e = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).sort(dim=1).values
+    return torch.unique(e, dim=0)
+
+
+def dense_surface(verts: torch.Tensor, edges: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """(V + E + F, 3) surface samples of a posed mesh: vertices, edge midpoints, face centroids
+    (about 4x the vertex density, so scan -> body distances are not floored by the vertex
+    spacing of a coarse mesh). Differentiable."""
+    return torch.cat([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]]), verts[faces].mean(1)])
+
+
+class Energy:
+    """Weighted sum of a stage's terms. ``weights``: term name -> weight (0 or absent: off)."""
+
+    def __init__(self, ctx: FrameContext, weights: dict, params: dict):
+        self.ctx = ctx
+        self.w = {k: float(v) for k, v in weights.items() if float(v) != 0.0}
+        self.params = params
+        self.tcfg = ctx.cfg["terms"]
+        self.vcfg = ctx.cfg.get("visibility", {})
+        self.volume = bool(self.tcfg.get("volume", True))
+        self.limits = ctx.model.joint_limits()
+        self.bend = ctx.model.bend_joints()
+        self.faces_t = ctx.model.faces
+        self.vis_idx = torch.zeros(0, dtype=torch.long)
+        self.dense_vis_idx = torch.zeros(0, dtype=torch.long)
+        self.vis_nonhead_idx = torch.zeros(0, dtype=torch.long)
+        self.contact_normals = None
+        self.last_terms: dict = {}
+        self.term_seconds: dict = {}
+        self.evaluations = 0
+        if ctx.keypoints is None:
+            self.w.pop("keypoints", None)
+        if ctx.scan_index is None:
+            for k in ("s2m", "m2s", "ray"):
+                self.w.pop(k, None)
+        if ctx.tsv is None:
+            self.w.pop("sv2m", None)
+            self.w.pop("m2sv", None)
+        if ctx.freezone is None:
+            self.w.pop("fz", None)
+
+    def forward(self):
+        return self.ctx.model(**self.params)
+
+    def refresh(self) -> None:
+        """Recompute visibility (and contact normals) from the current parameters."""
+        with torch.no_grad():
+            out = self.forward()
+            v = out.vertices[0]
+            n = T.vertex_normals(v, self.faces_t)
+        need_vis = any(k in self.w for k in ("s2m", "m2s", "ray"))
+        if need_vis:
+            scene_rc = self.ctx.prep.raycaster if self.vcfg.get("scene_occlusion", False) else None
+            vis = T.visible_vertices(v.numpy(), self.ctx.faces_np, n.numpy(), self.ctx.camera.center_world,
+                                     body_raycast=bool(self.vcfg.get("body_raycast", True)),
+                                     scene_raycaster=scene_rc)
+            vis_t = torch.as_tensor(vis)
+            self.vis_idx = torch.nonzero(vis_t).reshape(-1)
+            e, f = self.ctx.edges, self.faces_t
+            dense_vis = torch.cat([vis_t, vis_t[e].all(1), vis_t[f].all(1)])
+            self.dense_vis_idx = torch.nonzero(dense_vis).reshape(-1)
+            self.vis_nonhead_idx = torch.nonzero(vis_t & self.ctx.nonhead).reshape(-1)
+        self.contact_normals = n[self.ctx.contact_idx]
+
+    def __call__(self) -> torch.Tensor:
+        c, w, tc = self.ctx, self.w, self.tcfg
+        clock = time.perf_counter
+        secs = self.term_seconds
+        t0 = clock()
+        out = self.forward()
+        verts, body25 = out.vertices[0], out.body25[0]
+        if not bool(torch.isfinite(verts).all()):
+            self.evaluations += 1
+            return verts.sum() * float("nan")  # the optimiser's guard takes it from here
+        t1 = clock()
+        secs["model"] = secs.get("model", 0.0) + t1 - t0
+        vals = {}
+
+        def run(name, fn):
+            if name in w:
+                s = clock()
+                vals[name] = fn()
+                secs[name] = secs.get(name, 0.0) + clock() - s
+
+        p = self.params
+        run("keypoints", lambda: T.keypoints_2d(c.camera.project(body25), c.keypoints, c.kp_weights, tc["kp_sigma"]))
+        run("pose_prior", lambda: T.pose_prior_term(p["body_pose"], self.limits, tc.get("pose_limit_weight", 100.0)))
+        run("bending", lambda: T.bending_term(p["body_pose"], self.bend))
+        run("shape", lambda: T.shape_term(p["betas"]))
+        run("s2m", lambda: T.s2m(c.scan, dense_surface(verts, c.edges, self.faces_t)[self.dense_vis_idx], tc["s2m_sigma"]))
+        run("m2s", lambda: T.m2s(verts[self.vis_nonhead_idx], c.scan_index, tc["m2s_sigma"]))
+        run("ray", lambda: T.ray_distance(verts[self.vis_idx], c.camera_center, c.scan_mean_distance))
+        run("sdf", lambda: T.sdf_penetration(verts, c.prep.sdf_lookup))
+        run("contact", lambda: T.contact(verts[c.contact_idx], self.contact_normals, c.prep,
+                                         tc["contact_sigma"], tc["contact_angle_deg"]))
+        if any(k in w for k in ("fz", "sv2m", "m2sv")):
+            s = clock()
+            body_pts = internal_points(verts[None], c.model.volume_pairs)[0] if self.volume else verts
+            secs["internal_points"] = secs.get("internal_points", 0.0) + clock() - s
+            run("fz", lambda: T.free_zone(body_pts, c.freezone, tc["fz_sigma"]))
+            if "sv2m" in w or "m2sv" in w:
+                s = clock()
+                sv, ms = T.tsv_two_sided(body_pts, c.tsv, c.tsv_index, tc["tsv_sigma"])
+                secs["tsv"] = secs.get("tsv", 0.0) + clock() - s
+                vals["sv2m"], vals["m2sv"] = sv, ms
+        total = verts.new_zeros(())
+        for k, v in vals.items():
+            if k in w:
+                total = total + w[k] * v
+        self.last_terms = {k: float(v.detach()) for k, v in vals.items()}
+        self.evaluations += 1
+        return total

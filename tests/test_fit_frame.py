@@ -1,0 +1,126 @@
+"""Known-answer tests of ``fit_frame`` on synthetic frames rendered from a posed Anny body (tiny
+iteration caps so the file runs in well under a minute)."""
+import numpy as np
+import pytest
+import torch
+
+from core.fit import synthetic as S
+from core.fit.config import load_config
+from core.fit.fitting import fit_frame
+from core.fit.scene_prep import prepare_scene
+from core.metrics import v2v
+
+FAST = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.always_flip=false", "init.yaw_sweep_deg=90.0"]
+
+
+@pytest.fixture(scope="module")
+def setup(anny_model, tmp_path_factory):
+    cache = tmp_path_factory.mktemp("sdf")
+    cam = S.default_camera()
+    scene = S.simple_scene(table=True)
+    prep = prepare_scene(scene, camera=cam, sdf_dim=40, cache_dir=cache, use_cache=False)
+    m = anny_model
+    bp = torch.zeros(1, 3 * m.num_body_joints)
+    names = m.body_joint_names
+    for j, v in (("left_shoulder", [0.0, 0.0, -0.3]), ("right_elbow", [-0.5, 0.5, 0.0]), ("left_knee", [0.3, 0, 0])):
+        bp[0, 3 * names.index(j):3 * names.index(j) + 3] = torch.tensor(v)
+    params = S.standing_params(m, body_pose=bp, betas=torch.tensor([[0.1, 0, 0, 0, 0.1, 0]]))
+    frame, gt = S.render_frame(m, params, scene, cam, stride=6)
+    return m, scene, cam, prep, frame, gt
+
+
+def test_smplify_d_recovers_a_known_body(setup):
+    m, scene, cam, prep, frame, gt = setup
+    res = fit_frame(frame, prep, m, load_config("smplify-d", FAST))
+    assert res.status == "ok" and "diverged" not in res.flags
+    err = v2v(res.vertices, gt["vertices_world"])
+    assert err < 80.0, err  # legs behind the table pull SMPLify-D's m2s: it stays loose
+    assert set(res.params) == {"global_orient", "transl", "body_pose", "betas"}
+    assert res.timings["stages"]["init"] > 0 and "s2m" in res.timings["terms"]
+
+
+def test_ours_recovers_a_known_body_behind_a_table(setup):
+    m, scene, cam, prep, frame, gt = setup
+    res = fit_frame(frame, prep, m, load_config("ours", FAST + ["optim.max_outer=1"]))
+    assert res.status == "ok" and "diverged" not in res.flags, res.flags
+    err = v2v(res.vertices, gt["vertices_world"])
+    assert err < 40.0, err
+    for k in ("pm", "pm_sq", "nc", "vnc"):
+        assert np.isfinite(res.metrics[k])
+    assert {"fz", "tsv", "contact"} <= set(res.timings["terms"])
+    assert res.internal_points.shape == (len(m.volume_pairs) * 8, 3)
+    # warm start from the fit: only the warm-start stages run, the answer stays put
+    warm = fit_frame(frame, prep, m, load_config("ours", FAST + ["warm_start.stages=[4]", "warm_start.max_outer=1"]),
+                     init=res.torch_params())
+    assert "init" not in warm.timings["stages"] and warm.timings.get("warm_start")
+    assert v2v(warm.vertices, gt["vertices_world"]) < err + 10.0
+
+
+def test_flip_test_on_a_side_view_keeps_the_better_orientation(setup):
+    from core.fit import init as I
+    from core.fit.fitting import _compute_tsv
+    from core.fit.stages import make_context
+
+    m, scene, cam, prep, _, _ = setup
+    side = S.standing_params(m, orient=(1.2092, 1.2092, 1.2092))  # canonical -> world, facing +x
+    with torch.no_grad():
+        out = m(**side)
+    frame, gt = S.render_frame(m, side, scene, cam, stride=6)
+    kp = frame.keypoints
+    assert np.linalg.norm(kp[2, :2] - kp[5, :2]) < 25.0  # shoulders overlap in 2D
+    cfg = load_config("ours", FAST)
+    ctx = make_context(frame, prep, m, cfg, [], np.random.default_rng(0))
+    _compute_tsv(ctx, frame, prep, cfg, np.random.default_rng(0))
+    p, info = I.initialise(ctx, frame, m.zero_params(1))
+    assert info["flip_tested"]
+    assert info["loss"] <= info["flip_loss"] + 1e-9 or info["flipped"]
+    # the chosen body faces the true way (its forward axis within 90 degrees of the truth)
+    from core.body.rotations import axis_angle_to_matrix
+
+    fwd = axis_angle_to_matrix(p["global_orient"])[0, :, 2]
+    true_fwd = axis_angle_to_matrix(side["global_orient"])[0, :, 2]
+    assert float(fwd @ true_fwd) > 0.0
+
+
+def _copy_frame(frame, **changes):
+    import dataclasses
+
+    return dataclasses.replace(frame, **changes)
+
+
+def test_bad_frames_give_flags_not_crashes(setup):
+    m, scene, cam, prep, frame, gt = setup
+    cfg = load_config("smplify-d", FAST + ["stages.*.max_outer=1", "stages.*.max_iter=4", "init.max_iter=5"])
+    empty = np.zeros((0, 3), np.float32)
+    nothing = fit_frame(_copy_frame(frame, keypoints=None, scan_world=empty, scan_cam=empty,
+                                    flags=["no_keypoints", "empty_scan"]), prep, m, cfg)
+    assert nothing.status == "failed" and "failed" in nothing.flags
+    assert np.isfinite(nothing.vertices).all()
+    depth_only = fit_frame(_copy_frame(frame, keypoints=None, flags=["no_keypoints"]), prep, m, cfg)
+    assert depth_only.status == "ok" and "no_2d" in depth_only.flags
+    kp = frame.keypoints.copy()
+    kp[:10] = np.nan
+    no_depth = fit_frame(_copy_frame(frame, keypoints=kp, scan_world=empty, scan_cam=empty), prep, m, cfg)
+    assert no_depth.status == "ok" and "no_depth" in no_depth.flags
+    assert np.isfinite(no_depth.vertices).all()
+    far = _copy_frame(frame, scan_world=frame.scan_world + np.float32([0.0, 30.0, 0.0]), keypoints=None)
+    res = fit_frame(far, prep, m, cfg)
+    assert "outside_scene" in res.flags
+
+
+def test_nan_in_a_term_is_caught_and_flagged(setup, monkeypatch):
+    from core.fit import terms as T
+
+    m, scene, cam, prep, frame, gt = setup
+    real = T.s2m
+    calls = [0]
+
+    def poisoned(*a, **k):
+        calls[0] += 1
+        v = real(*a, **k)
+        return v * float("nan") if calls[0] > 5 else v
+
+    monkeypatch.setattr(T, "s2m", poisoned)
+    res = fit_frame(frame, prep, m, load_config("smplify-d", FAST))
+    assert "diverged" in res.flags
+    assert all(np.isfinite(v).all() for v in res.params.values()) and np.isfinite(res.vertices).all()
