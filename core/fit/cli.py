@@ -93,31 +93,14 @@ def _write_run_json(out: Path, method: str, cfg: dict, model, args) -> None:
     })
 
 
-def frame_record(result, method: str, recording: str, frame: str, warm: bool) -> dict:
-    """The per-frame metrics JSON of a fit result."""
-    return {"method": method, "recording": recording, "frame": frame, "status": result.status,
-            "flags": result.flags, "metrics": result.metrics, "timings": result.timings, "warm_started": warm,
-            "body25_world": result.body25.tolist(), "stages": result.stages}
-
-
-def _write_failed(out: Path, recording: str, frame: str, method: str, reason: str, flags) -> None:
-    from ..data import atomic_write_json
-    from ..data.writer import fit_paths
-
-    atomic_write_json(fit_paths(out, recording, frame)["metrics"],
-                      {"method": method, "recording": recording, "frame": frame, "status": "failed",
-                       "flags": list(flags), "reason": reason})
-
-
 def run(args) -> int:
     import numpy as np
-    import torch
 
     from ..body import load_body_model
-    from ..data import ProxDataset, is_done, read_fit, write_fit
-    from ..errors import FitError, FZError
+    from ..data import ProxDataset
+    from ..errors import FZError
+    from .batch import already_done, fit_recording
     from .config import load_config
-    from .fitting import fit_frame
     from .scene_prep import prepare_scene
 
     ds = ProxDataset(args.data)
@@ -125,7 +108,7 @@ def run(args) -> int:
     method = cfg.get("method", args.method)
     out = Path(args.out)
     names = ds.select(args.recording, args.frames)
-    done = [n for n in names if is_done(out, args.recording, n)]
+    done = already_done(out, args.recording, names)
     if done and not (args.resume or args.overwrite):
         raise FZError(f"{out / args.recording}: {len(done)} of the {len(names)} selected frame(s) are already fitted "
                       f"(e.g. {done[0]}); use --resume to skip them or --overwrite to replace them")
@@ -138,68 +121,23 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     _write_run_json(out, method, cfg, model, args)
 
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        tqdm = None
-    bar = tqdm(total=len(names), desc=f"fz fit {method}", unit="frame", disable=args.no_progress or tqdm is None) if tqdm else None
-    ok = failed = skipped = 0
-    prev_params, prev_index = None, None
-    max_gap = int(cfg.get("warm_start", {}).get("max_gap", 10))
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(names), desc=f"fz fit {method}", unit="frame", disable=args.no_progress)
+    counts = {"fitted": 0, "failed": 0, "skipped": 0}
     times = []
-    for name in names:
-        try:
-            if args.resume and is_done(out, args.recording, name):
-                skipped += 1
-                try:
-                    fit = read_fit(out / args.recording / "results" / name)
-                    prev_params = {k: torch.as_tensor(np.asarray(v, np.float32)).reshape(1, -1)
-                                   for k, v in fit.get("model_params", {}).items()}
-                    prev_index = ds.frames(args.recording).index(name)
-                except FZError:
-                    prev_params = None
-                continue
-            try:
-                frame = ds.load_frame(args.recording, name, with_color=False)
-            except (FZError, OSError) as exc:
-                print(f"fz fit: {args.recording}/{name}: skipped, cannot load the frame: {exc}", file=sys.stderr)
-                _write_failed(out, args.recording, name, method, f"cannot load the frame: {exc}", ["load_error"])
-                failed += 1
-                prev_params = None
-                continue
-            warm = (not args.no_warm_start and prev_params is not None and prev_index is not None
-                    and 0 < frame.index - prev_index <= max_gap)
-            result = fit_frame(frame, prep, model, cfg, init=prev_params if warm else None)
-            if result.status != "ok":
-                reason = "nothing to fit (no keypoints and no depth points)" if "failed" in result.flags else "fit failed"
-                print(f"fz fit: {args.recording}/{name}: {reason}; flags: {', '.join(result.flags)}", file=sys.stderr)
-                _write_failed(out, args.recording, name, method, reason, result.flags)
-                failed += 1
-                prev_params = None
-                continue
-            try:
-                write_fit(out, args.recording, name, result.params, result.vertices, model.faces.numpy(),
-                          frame_record(result, method, args.recording, name, warm), model.name,
-                          overwrite=args.overwrite or args.resume)
-            except FitError as exc:
-                print(f"fz fit: {args.recording}/{name}: not written: {exc}", file=sys.stderr)
-                _write_failed(out, args.recording, name, method, str(exc), result.flags + ["non_finite"])
-                failed += 1
-                prev_params = None
-                continue
-            bad = [f for f in result.flags if f in ("diverged", "outside_scene", "no_2d", "no_depth", "no_keypoints", "empty_scan")]
-            if bad:
-                print(f"fz fit: {args.recording}/{name}: flagged {', '.join(bad)}", file=sys.stderr)
-            ok += 1
-            times.append(result.timings.get("total", 0.0))
-            prev_params = None if "diverged" in result.flags else result.torch_params()
-            prev_index = frame.index
-        finally:
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+    for outcome in fit_recording(ds, args.recording, names, cfg, model, out=out, resume=args.resume,
+                                 overwrite=args.overwrite, warm_start=not args.no_warm_start, prep=prep):
+        counts[outcome.status] += 1
+        if outcome.status == "failed" or outcome.message and outcome.status == "fitted":
+            tqdm.write(f"fz fit: {args.recording}/{outcome.name}: {outcome.message}"
+                       + (f"; flags: {', '.join(outcome.flags)}" if outcome.status == "failed" and outcome.flags else ""),
+                       file=sys.stderr)
+        if outcome.status == "fitted":
+            times.append(outcome.result.timings.get("total", 0.0))
+        bar.update(1)
+    bar.close()
     mean_t = f", {np.mean(times):.1f} s/frame" if times else ""
-    print(f"fz fit {method}: {ok} fitted, {failed} failed, {skipped} skipped (already done){mean_t}; results in {out}",
-          file=sys.stderr)
-    return 1 if failed and not ok and not skipped else 0
+    print(f"fz fit {method}: {counts['fitted']} fitted, {counts['failed']} failed, {counts['skipped']} skipped "
+          f"(already done){mean_t}; results in {out}", file=sys.stderr)
+    return 1 if counts["failed"] and not counts["fitted"] and not counts["skipped"] else 0
