@@ -53,9 +53,11 @@ def run_reporting(operator, work) -> set[str]:
         traceback.print_exc()
         operator.report({"ERROR"}, f"FZ Fit: cannot load the engine ({type(e).__name__}: {e})")
         return {"CANCELLED"}
+    from .jobs import JobBusy
+
     try:
         return work()
-    except FZError as e:
+    except (FZError, JobBusy) as e:
         operator.report({"ERROR"}, str(e))
     except OSError as e:
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
@@ -72,3 +74,26 @@ def run_reporting(operator, work) -> set[str]:
 def object_mode_poll(context) -> bool:
     """True when there is a scene and Blender is in Object mode (imports add objects)."""
     return context.scene is not None and context.mode == "OBJECT"
+
+
+def current_frame_name(ds, recording: str, scene, override: str = "") -> str:
+    """The recording frame an operator works on: ``override`` (a frame name or an index of
+    the sorted frame list) when given, else the one shown at the scene's current frame (Blender
+    frame ``n`` is frame index ``n - 1``, as fitted bodies are keyed). ``ParameterError`` when
+    the current frame lies outside the recording."""
+    from ..core.errors import ParameterError
+
+    names = ds.frames(recording)
+    if not names:
+        raise ParameterError(f"recording {recording} has no frames")
+    if override and override.strip():
+        picked = ds.select(recording, override.strip())
+        if len(picked) != 1:
+            raise ParameterError(f"frame '{override}': expected one frame, the selection has {len(picked)}")
+        return picked[0]
+    i = int(scene.frame_current) - 1
+    if not 0 <= i < len(names):
+        raise ParameterError(f"the current frame ({scene.frame_current}) is outside recording {recording}, "
+                             f"whose {len(names)} frame(s) are Blender frames 1..{len(names)}: "
+                             "move the time cursor onto one")
+    return names[i]

@@ -1,8 +1,10 @@
 """The "FZ Fit" tab of the 3D viewport's sidebar (N panel).
 
 ``FZ_PT_main`` holds the data settings (data root, recording, frames, method); sub-panels hold the
-actions. Later work adds its own sub-panels (Fit, Analyse, Export) with ``bl_parent_id =
-"FZ_PT_main"``, each showing only operators that exist.
+actions: Import, Fit (fit the current frame or the frame selection, compare the methods),
+Regions and Figure (free zone / shadow volume with visibility toggles, the PNG figure),
+Selected Body (follows the active object: the metrics of the fitted body it belongs to, mean
+and at the current frame, and its export), Advanced (results root, config overrides).
 """
 from __future__ import annotations
 
@@ -63,4 +65,147 @@ class FZ_PT_import(_FZPanel, bpy.types.Panel):
         row.operator("fz.import_frame", text="Import Frame", icon="POINTCLOUD_DATA")
 
 
-CLASSES = (FZ_PT_main, FZ_PT_import)
+def _has_data(props) -> bool:
+    return props is not None and bool(props.data_root.strip()) and bool(props.recording.strip())
+
+
+def _job_status(layout) -> bool:
+    """A line about the running job, if any; True when one runs."""
+    from .jobs import active
+
+    job = active()
+    if job is None:
+        return False
+    done, total, text = job.last_progress
+    box = layout.box()
+    box.label(text=f"Running: {job.title}", icon="SORTTIME")
+    if total:
+        box.label(text=f"{done}/{total} {text}")
+    box.label(text="Esc in the viewport cancels (fitted frames are kept)")
+    return True
+
+
+class FZ_PT_fit(_FZPanel, bpy.types.Panel):
+    bl_idname = "FZ_PT_fit"
+    bl_label = "Fit"
+    bl_parent_id = "FZ_PT_main"
+
+    def draw(self, context):
+        layout = self.layout
+        props = scene_props(context)
+        _job_status(layout)
+        col = layout.column(align=True)
+        col.enabled = _has_data(props)
+        col.label(text=f"Current frame: {context.scene.frame_current} (frame index {context.scene.frame_current - 1})")
+        row = col.row(align=True)
+        row.operator("fz.fit_body", text="Fit Body", icon="OUTLINER_OB_ARMATURE")
+        row.operator("fz.fit_sequence", text="Fit Sequence", icon="SEQUENCE")
+        col.separator()
+        row = col.row(align=True)
+        row.operator("fz.compare_methods", text="Compare Methods", icon="MOD_MASK")
+        if props is not None:
+            row.prop(props, "compare_offset", text="Offset")
+
+
+class FZ_PT_analyse(_FZPanel, bpy.types.Panel):
+    bl_idname = "FZ_PT_analyse"
+    bl_label = "Regions and Figure"
+    bl_parent_id = "FZ_PT_main"
+
+    def draw(self, context):
+        layout = self.layout
+        props = scene_props(context)
+        col = layout.column(align=True)
+        col.enabled = _has_data(props)
+        col.operator("fz.compute_regions", text="Compute Regions", icon="OUTLINER_OB_POINTCLOUD")
+        if props is not None:
+            row = col.row(align=True)
+            row.prop(props, "show_free_zone", toggle=True, icon="HIDE_OFF" if props.show_free_zone else "HIDE_ON")
+            row.prop(props, "show_shadow_volume", toggle=True,
+                     icon="HIDE_OFF" if props.show_shadow_volume else "HIDE_ON")
+        col.separator()
+        col.operator("fz.render_figure", text="Render Figure", icon="RENDER_STILL")
+        if props is not None:
+            col.prop(props, "figure_path", text="")
+
+
+class FZ_PT_body(_FZPanel, bpy.types.Panel):
+    """The fitted body the active object belongs to: what was fitted, how well, export."""
+
+    bl_idname = "FZ_PT_body"
+    bl_label = "Selected Body"
+    bl_parent_id = "FZ_PT_main"
+
+    @classmethod
+    def poll(cls, context):
+        from .rig_builder import body_of
+
+        return body_of(getattr(context, "active_object", None)) is not None
+
+    def draw(self, context):
+        from .rig_builder import body_metrics, body_of, frame_slot
+
+        layout = self.layout
+        body = body_of(context.active_object)
+        if body is None:
+            layout.label(text="Select a fitted body")
+            return
+        props = scene_props(context)
+        col = layout.column(align=True)
+        col.label(text=body.name, icon="OUTLINER_OB_MESH")
+        frames = list(body.get("fz_frames", []))
+        col.label(text=f"{body.get('fz_method', '?')} on {body.get('fz_recording', '?')}, {len(frames)} frame(s)")
+        means = body.get("fz_metrics_mean")
+        metrics = body_metrics(body)
+        slot = frame_slot(body, context.scene.frame_current)
+        box = layout.box()
+        grid = box.grid_flow(row_major=True, columns=3, even_columns=True, align=True)
+        for cell in ("", "mean", "this frame"):
+            grid.label(text=cell)
+        for key, label, spec, unit in (("nc", "NC", ".3f", ""), ("vnc", "VNC", ".3f", ""), ("pm", "PM", ".1f", " mm"),
+                                       ("time_s", "Time", ".1f", " s")):
+            grid.label(text=label)
+            grid.label(text=_num(means.get(key) if means is not None else None, spec, unit))
+            grid.label(text=_num(metrics[key][slot] if slot is not None and key in metrics else None, spec, unit))
+        if slot is not None:
+            box.label(text=f"frame {frames[slot]}")
+            flags = list(body.get("fz_flags", []))
+            if slot < len(flags) and flags[slot]:
+                box.label(text=f"flags: {flags[slot]}", icon="INFO")
+        else:
+            box.label(text="no fit at the current frame")
+        col = layout.column(align=True)
+        col.operator("fz.export_result", text="Export Result", icon="EXPORT")
+        if props is not None:
+            col.prop(props, "export_dir", text="")
+
+
+def _num(v, spec, unit=""):
+    import math
+
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return "-"
+    return "-" if not math.isfinite(v) else f"{v:{spec}}{unit}"
+
+
+class FZ_PT_advanced(_FZPanel, bpy.types.Panel):
+    bl_idname = "FZ_PT_advanced"
+    bl_label = "Advanced"
+    bl_parent_id = "FZ_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        props = scene_props(context)
+        if props is None:
+            return
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        col = layout.column()
+        col.prop(props, "results_root")
+        col.prop(props, "overrides")
+
+
+CLASSES = (FZ_PT_main, FZ_PT_import, FZ_PT_fit, FZ_PT_analyse, FZ_PT_body, FZ_PT_advanced)

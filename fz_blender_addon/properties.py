@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import EnumProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 
 SCENE_ATTR = "fz_fit"  # bpy.types.Scene.<SCENE_ATTR>
 
@@ -29,6 +29,28 @@ def _recording_search(self, context, edit_text):
     return [n for n in names if text in n.lower()]
 
 
+REGION_KINDS = {"show_free_zone": "free_zone", "show_shadow_volume": "shadow_volume"}
+
+
+def apply_region_visibility(scene, props=None) -> None:
+    """Show or hide the scene's region point objects (``fz.compute_regions``) as the panel's
+    checkboxes say (viewport and render)."""
+    props = props if props is not None else scene_props(scene)
+    if props is None:
+        return
+    for attr, kind in REGION_KINDS.items():
+        hidden = not getattr(props, attr)
+        for obj in scene.objects:
+            if obj.get("fz_kind") == kind:
+                obj.hide_viewport = hidden
+                obj.hide_render = hidden
+
+
+def _visibility_update(self, context):
+    scene = self.id_data if isinstance(self.id_data, bpy.types.Scene) else context.scene
+    apply_region_visibility(scene, self)
+
+
 class FZ_SceneProperties(bpy.types.PropertyGroup):
     data_root: StringProperty(
         name="Data root", subtype="DIR_PATH", default="",
@@ -42,6 +64,30 @@ class FZ_SceneProperties(bpy.types.PropertyGroup):
                     "(e.g. 0:100:30), or frame names separated by commas")
     method: EnumProperty(name="Method", items=METHOD_ITEMS, default="ours",
                          description="Fitting method")
+    # -- fitting (advanced) --
+    results_root: StringProperty(
+        name="Results root", subtype="DIR_PATH", default="",
+        description="Also write every fit in PROX's layout under <root>/<method>/<recording>/ "
+                    "(the layout `fz fit` writes and `fz eval` reads); empty: keep fits in Blender only")
+    overrides: StringProperty(
+        name="Config overrides", default="",
+        description="Method config changes, key=value separated by ';' (as `fz fit --set`), e.g. "
+                    "optim.max_outer=1; init.max_iter=5. Keys of tables a method lacks are ignored for it")
+    compare_offset: FloatProperty(
+        name="Offset", default=0.0, min=0.0, soft_max=3.0, subtype="DISTANCE", unit="LENGTH",
+        description="Compare Methods: distance between the bodies along the camera's x axis; 0 overlays them")
+    # -- regions --
+    show_free_zone: BoolProperty(name="Free zone", default=True, update=_visibility_update,
+                                 description="Show the free-zone points (viewport and render)")
+    show_shadow_volume: BoolProperty(name="Shadow volume", default=True, update=_visibility_update,
+                                     description="Show the truncated shadow-volume points (viewport and render)")
+    # -- output --
+    figure_path: StringProperty(
+        name="Figure", subtype="FILE_PATH", default="//fz_figure.png",
+        description="Where Render Figure saves its PNG (// = next to the .blend; the working folder when unsaved)")
+    export_dir: StringProperty(
+        name="Export folder", subtype="DIR_PATH", default="//fz_export/",
+        description="Where Export Result writes FBX, Alembic, PROX pkl results and the parameters (.npz)")
 
 
 def scene_props(context_or_scene):

@@ -701,9 +701,634 @@ def run_zip_install(zip_path, work_dir, timeout: float = 120.0) -> dict:
     return _run_child(["--child-zip", str(zip_path), str(data), str(work)], work, work / "zip_facts.json", timeout)
 
 
+# == fitting, regions, figure, export: a synthetic recording, a fast config ====================
+# Built by ``build_fit_fixture`` with the engine's own generator (``core.synth``), one chair
+# scene, two frames; plus a recording with nobody in it and one whose scene is missing.
+FIT_SEED = 3  # a seed whose chair recording keeps both frames (the motion does not hit the furniture)
+FIT_EMPTY_REC = "SynChair000_00002_01"  # one frame: no keypoints, an empty body mask
+FIT_NO_SCENE_REC = "Nowhere_00001_01"  # frames, but no scenes/Nowhere.ply nor cam2world/Nowhere.json
+# A fast config for every method (keys of tables a method lacks, e.g. freezone.*, are skipped for it).
+FAST_OVERRIDES = ["optim.max_iter=1", "optim.max_outer=1", "init.max_iter=3", "init.yaw_sweep_deg=180.0",
+                  "init.always_flip=false", 'init.postures=["upright"]', "warm_start.max_outer=1",
+                  "warm_start.stages=[-1]", "visibility.body_raycast=false", "freezone.dim=24", "tsv.n_points=256"]
+
+
+def build_fit_fixture(root, model=None) -> dict:
+    """A tiny synthetic PROX-layout dataset under ``root`` (``core.synth``: one chair recording of
+    two frames, SDF 32^3), plus ``FIT_EMPTY_REC`` and ``FIT_NO_SCENE_REC``. Returns
+    ``{"root", "recording", "frames"}``."""
+    import dataclasses
+    import shutil
+
+    from core.synth.generate import PRESETS, generate
+
+    root = Path(root)
+    cfg = dataclasses.replace(PRESETS["demo"], seed=FIT_SEED, scene_types=("chair",), recordings_per_type=1,
+                              frames_per_recording=2, sdf_dim=32, previews=False)
+    rows = generate(root, cfg, model=model, progress=False, overwrite=True)
+    rec = rows[0]["recording"]
+    frames = sorted(r["frame"] for r in rows if r["recording"] == rec)
+    src = root / "recordings" / rec
+    f0 = frames[0]
+    for new in (FIT_EMPTY_REC, FIT_NO_SCENE_REC):
+        dst = root / "recordings" / new
+        for sub, ext in (("Color", "jpg"), ("Depth", "png"), ("BodyIndexColor", "png")):
+            (dst / sub).mkdir(parents=True, exist_ok=True)
+            shutil.copy(src / sub / f"{f0}.{ext}", dst / sub / f"{f0}.{ext}")
+        (root / "keypoints" / new).mkdir(parents=True, exist_ok=True)
+        shutil.copy(root / "keypoints" / rec / f"{f0}_keypoints.json", root / "keypoints" / new / f"{f0}_keypoints.json")
+    import cv2
+
+    empty = root / "recordings" / FIT_EMPTY_REC
+    mask = cv2.imread(str(empty / "BodyIndexColor" / f"{f0}.png"), cv2.IMREAD_UNCHANGED)
+    mask[:] = 255
+    assert cv2.imwrite(str(empty / "BodyIndexColor" / f"{f0}.png"), mask)
+    _write_json(root / "keypoints" / FIT_EMPTY_REC / f"{f0}_keypoints.json", {"version": 1.3, "people": []})
+    return {"root": str(root), "recording": rec, "frames": frames}
+
+
+def run_fit_harness(work_dir, fixture: dict, timeout: float = 400.0) -> dict:
+    """Run the fitting checks (``_child_fit``) on ``fixture`` (``build_fit_fixture``) in a child
+    process; returns like ``run_harness``."""
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    (work / "fixture.json").write_text(json.dumps(fixture))
+    return _run_child(["--child-fit", str(work / "fixture.json"), str(work)], work, work / "fit_facts.json", timeout)
+
+
+def run_batch(args: list[str], cwd, timeout: float = 300.0) -> dict:
+    """``python batch_fit.py -- ARGS`` in a child process: {'returncode', 'seconds', 'stdout', 'stderr'}."""
+    env = dict(os.environ)
+    env.pop("BLENDER_USER_RESOURCES", None)  # the script makes its own
+    t0 = time.monotonic()
+    try:
+        proc = subprocess.run([sys.executable, str(ROOT / "batch_fit.py"), "--", *args], cwd=str(cwd),
+                              capture_output=True, text=True, timeout=timeout, env=env)
+        rc, out, err = proc.returncode, proc.stdout, proc.stderr
+    except subprocess.TimeoutExpired as e:
+        rc, out, err = "timeout", str(e.stdout or ""), str(e.stderr or "")
+    return {"returncode": rc, "seconds": time.monotonic() - t0, "stdout": out[-6000:], "stderr": err[-6000:]}
+
+
+class _FakeEvent:
+    def __init__(self, type_, value="NOTHING"):
+        self.type, self.value = type_, value
+
+
+def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901 - one long, linear script
+    os.environ["BLENDER_USER_RESOURCES"] = str(work / "blender_user")
+    fixture = json.loads(fixture_path.read_text())
+    data_root, REC_F, FR = Path(fixture["root"]), fixture["recording"], fixture["frames"]
+    facts: dict = {"errors": {}, "timings": {}, "failures": {}}
+    t_start = time.monotonic()
+
+    def save():
+        facts["timings"]["total"] = time.monotonic() - t_start
+        out.write_text(json.dumps(facts, indent=1, default=str))
+
+    import bpy  # noqa: I001
+    import addon_utils
+    from importlib import import_module
+    from types import SimpleNamespace
+
+    facts["timings"]["import_bpy"] = time.monotonic() - t_start
+
+    repo = work / "repo"
+    repo.mkdir(parents=True, exist_ok=True)
+    link = repo / EXTENSION_ID
+    if not link.exists():
+        link.symlink_to(ROOT, target_is_directory=True)
+    bpy.context.preferences.extensions.repos.new(name=REPO_NAME, module=REPO_NAME, custom_directory=str(repo),
+                                                 source="USER")
+    scene = bpy.context.scene
+
+    def step(name):
+        def wrap(fn):
+            t0 = time.monotonic()
+            try:
+                facts[name] = fn()
+            except Exception:
+                facts["errors"][name] = traceback.format_exc()
+            facts["timings"][name] = time.monotonic() - t0
+            save()
+            return fn
+        return wrap
+
+    def counts():
+        d = bpy.data
+        return {"objects": len(d.objects), "meshes": len(d.meshes), "armatures": len(d.armatures),
+                "actions": len(d.actions), "materials": len(d.materials), "collections": len(d.collections),
+                "node_groups": len(d.node_groups), "cameras": len(d.cameras), "lights": len(d.lights),
+                "worlds": len(d.worlds), "scene_children": len(scene.collection.children),
+                "scene_objects": len(scene.objects), "frame_range": [scene.frame_start, scene.frame_end],
+                "frame_current": scene.frame_current, "fps": scene.render.fps,
+                "scene_camera": scene.camera.name if scene.camera else None,
+                "engine": scene.render.engine, "resolution": [scene.render.resolution_x, scene.render.resolution_y],
+                "world": scene.world.name if scene.world else None, "film_transparent": scene.render.film_transparent,
+                "view_transform": scene.view_settings.view_transform}
+
+    def call(op, **kwargs):
+        try:
+            return {"result": sorted(op(**kwargs)), "error": None}
+        except RuntimeError as e:
+            return {"result": None, "error": str(e)}
+
+    def settings(root=str(data_root), rec=REC_F, frames="0:2", method="ours", overrides=None, results=""):
+        p = scene.fz_fit
+        p.data_root, p.recording, p.frames, p.method = root, rec, frames, method
+        p.overrides = "; ".join(FAST_OVERRIDES if overrides is None else overrides)
+        p.results_root = results
+
+    def world_vertices(obj):
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = obj.evaluated_get(dg)
+        me = ev.to_mesh()
+        try:
+            co = np.zeros(len(me.vertices) * 3)
+            me.vertices.foreach_get("co", co)
+        finally:
+            ev.to_mesh_clear()
+        m = np.array(obj.matrix_world)
+        return co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+
+    try:
+        t0 = time.monotonic()
+        addon_utils.enable(MODULE, default_set=True)
+        facts["timings"]["enable"] = time.monotonic() - t0
+        tasks = import_module(f"{MODULE}.fz_blender_addon.tasks")
+        rb = import_module(f"{MODULE}.fz_blender_addon.rig_builder")
+        jobs = import_module(f"{MODULE}.fz_blender_addon.jobs")
+        jobop = import_module(f"{MODULE}.operators.job_operator")
+        fig_op = import_module(f"{MODULE}.operators.render_figure")
+        fit_op = import_module(f"{MODULE}.operators.fit")
+        body_mod = import_module(f"{MODULE}.core.body")
+        rig_mod = import_module(f"{MODULE}.core.body.rig")
+        writer = import_module(f"{MODULE}.core.data.writer")
+        prox = import_module(f"{MODULE}.core.data.prox")
+        ds = prox.ProxDataset(data_root)
+
+        captured: dict = {}
+        real_fit_work = tasks.fit_work
+
+        def capturing_fit_work(req):
+            work_fn = real_fit_work(req)
+
+            def w(progress, should_stop):
+                res = work_fn(progress, should_stop)
+                captured[tuple(req.methods)] = res
+                return res
+            return w
+        tasks.fit_work = capturing_fit_work
+
+        def rig_of_body(body):
+            import torch
+
+            params = rb.body_params(body)
+            n = len(body["fz_frames"])
+            model = body_mod.load_body_model("anny")
+            return rig_mod.build_rig(model, [{k: torch.as_tensor(v[t:t + 1]) for k, v in params.items()}
+                                            for t in range(n)])
+
+        def body_facts(body):
+            rig_obj = body.parent
+            action = rig_obj.animation_data.action if rig_obj and rig_obj.animation_data else None
+            fcurves = list(action.fcurves) if action is not None else []
+            key_counts = sorted({len(fc.keyframe_points) for fc in fcurves})
+            key_frames = sorted({round(k.co[0], 3) for fc in fcurves for k in fc.keyframe_points})
+            rig = rig_of_body(body)
+            bone_err, skin_err = [], []
+            for t, f in enumerate(body["fz_frame_numbers"]):
+                scene.frame_set(int(f))
+                posed = np.array([np.array(rig_obj.matrix_world) @ np.array(rig_obj.pose.bones[n].matrix)
+                                  for n in rig.bone_names])
+                off = np.eye(4)
+                off[:3, 3] = np.array(rig_obj.matrix_world)[:3, 3]
+                bone_err.append(float(np.abs(posed - off[None] @ rig.posed[t]).max()))
+                skin_err.append(float(np.abs(world_vertices(body) - (rig.skin(t) + off[:3, 3])).max()))
+            mods = [(m.type, m.object.name if getattr(m, "object", None) else None) for m in body.modifiers]
+            return {
+                "name": body.name, "rig": rig_obj.name if rig_obj else None, "rig_type": rig_obj.type if rig_obj else None,
+                "collections": [c.name for c in body.users_collection],
+                "rig_collections": [c.name for c in rig_obj.users_collection] if rig_obj else [],
+                "bones": len(rig_obj.data.bones) if rig_obj else 0, "rig_bones": len(rig.bone_names),
+                "vertex_groups": len(body.vertex_groups), "vertices": len(body.data.vertices),
+                "rig_vertices": int(len(rig.rest_vertices)), "modifiers": mods,
+                "parent_is_rig": body.parent == rig_obj, "rig_matrix_identity_rotation":
+                    bool(np.allclose(np.array(rig_obj.matrix_world)[:3, :3], np.eye(3))) if rig_obj else False,
+                "rig_location": list(rig_obj.location) if rig_obj else None,
+                "fcurves": len(fcurves), "key_counts": key_counts, "key_frames": key_frames,
+                "quaternion_fcurves": sum(fc.data_path.endswith("rotation_quaternion") for fc in fcurves),
+                "location_fcurves": sum(fc.data_path.endswith(".location") for fc in fcurves),
+                "interpolations": sorted({k.interpolation for fc in fcurves for k in fc.keyframe_points}),
+                "rotation_modes": sorted({pb.rotation_mode for pb in rig_obj.pose.bones}) if rig_obj else [],
+                "bone_error": max(bone_err), "skin_error": max(skin_err),
+                "frames": list(body["fz_frames"]), "frame_numbers": list(body["fz_frame_numbers"]),
+                "method": body.get("fz_method"), "recording": body.get("fz_recording"),
+                "metrics": {k: list(v) for k, v in body["fz_metrics"].to_dict().items()},
+                "metrics_mean": body["fz_metrics_mean"].to_dict(),
+                "param_dims": body["fz_param_dims"].to_dict(),
+                "materials": [m.name for m in body.data.materials],
+                "material_color": list(body.data.materials[0].diffuse_color)[:3] if body.data.materials else None,
+            }
+
+        @step("registration")
+        def _():
+            ops = ("fz.fit_body", "fz.fit_sequence", "fz.compare_methods", "fz.compute_regions",
+                   "fz.render_figure", "fz.export_result")
+            exists = {}
+            for idname in ops:
+                group, name = idname.split(".")
+                try:
+                    getattr(getattr(bpy.ops, group), name).get_rna_type()
+                    exists[idname] = True
+                except (KeyError, AttributeError):
+                    exists[idname] = False
+            return {"operators": exists,
+                    "panels": {n: hasattr(bpy.types, n) for n in ("FZ_PT_fit", "FZ_PT_analyse", "FZ_PT_body",
+                                                                  "FZ_PT_advanced")},
+                    "scene_props": sorted(k for k in ("results_root", "overrides", "compare_offset", "show_free_zone",
+                                                      "show_shadow_volume", "figure_path", "export_dir")
+                                          if hasattr(scene.fz_fit, k)),
+                    "background": bpy.app.background}
+
+        # -- bad input: an error report, nothing left behind -------------------------------------
+        def failing(name, op, setup=None, patch=None, **kwargs):
+            if setup:
+                setup()
+            before = counts()
+            undo = patch() if patch else None
+            t0 = time.monotonic()
+            try:
+                res = call(op, **kwargs)
+            finally:
+                if undo:
+                    undo()
+            res["seconds"] = time.monotonic() - t0
+            after = counts()
+            res["left_behind"] = {k: [before[k], after[k]] for k in before if before[k] != after[k]}
+            res["busy_after"] = jobs.busy()
+            facts["failures"][name] = res
+            save()
+
+        t_fail = time.monotonic()
+        scene.frame_set(1)
+        settings(root="")
+        failing("empty_root", bpy.ops.fz.fit_body)
+        settings(root=str(data_root / "no_such_folder"))
+        failing("wrong_folder", bpy.ops.fz.fit_sequence)
+        failing("wrong_folder_regions", bpy.ops.fz.compute_regions)
+        settings(rec="NoSuch_00001_01")
+        failing("missing_recording", bpy.ops.fz.fit_sequence)
+        settings(rec=FIT_NO_SCENE_REC, frames="0")
+        failing("no_scene", bpy.ops.fz.fit_body)
+        settings(rec=FIT_EMPTY_REC, frames="0")
+        failing("no_person", bpy.ops.fz.fit_body)
+        failing("no_person_sequence", bpy.ops.fz.fit_sequence)
+        failing("no_person_regions", bpy.ops.fz.compute_regions)
+        settings(frames="0:2")
+        failing("frame_outside", bpy.ops.fz.fit_body, setup=lambda: scene.frame_set(99))
+        scene.frame_set(1)
+        failing("bad_frames", bpy.ops.fz.fit_sequence, frames="7:9")
+        failing("bad_override", bpy.ops.fz.fit_body, setup=lambda: setattr(scene.fz_fit, "overrides", "optim.bogus.x=1"))
+        settings()
+        failing("unknown_method_key", bpy.ops.fz.compare_methods,
+                setup=lambda: setattr(scene.fz_fit, "overrides", "nosuchtable=1; optim.nosuch.x=2"))
+        settings()
+        failing("figure_without_bodies", bpy.ops.fz.render_figure)
+        failing("export_without_body", bpy.ops.fz.export_result)
+        facts["timings"]["failures"] = time.monotonic() - t_fail
+
+        # -- imports, then fits that work -----------------------------------------------------------
+        @step("imports")
+        def _():
+            settings(frames="0")
+            a = call(bpy.ops.fz.import_scene)
+            settings(frames="0:2")
+            b = call(bpy.ops.fz.import_frame)
+            return {"scene": a, "frames": b}
+
+        @step("fit_sequence")
+        def _():
+            settings(frames="0:2")
+            scene.frame_start, scene.frame_end, scene.render.fps = 10, 250, 24
+            before = counts()
+            t0 = time.monotonic()
+            res = call(bpy.ops.fz.fit_sequence)
+            seconds = time.monotonic() - t0
+            body = bpy.data.objects.get(f"ours {REC_F}")
+            f = body_facts(body)
+            # the panel follows the active object: body, its rig, then something else
+            log = []
+            bpy.context.view_layer.objects.active = body
+            polls = {"body": bpy.types.FZ_PT_body.poll(bpy.context)}
+            bpy.types.FZ_PT_body.draw(SimpleNamespace(layout=_FakeLayout(log)), bpy.context)
+            bpy.context.view_layer.objects.active = body.parent
+            polls["rig"] = bpy.types.FZ_PT_body.poll(bpy.context)
+            bpy.context.view_layer.objects.active = bpy.data.objects.get(fixture.get("scene", "")) or \
+                next(o for o in scene.objects if o.get("fz_kind") == "scene")
+            polls["room"] = bpy.types.FZ_PT_body.poll(bpy.context)
+            panels = {}
+            for pname in ("FZ_PT_fit", "FZ_PT_analyse", "FZ_PT_advanced"):
+                plog = []
+                getattr(bpy.types, pname).draw(SimpleNamespace(layout=_FakeLayout(plog)), bpy.context)
+                panels[pname] = plog
+            ops_ok = {}
+            for entries in [log, *panels.values()]:
+                for e in entries:
+                    if e[0] == "operator":
+                        group, name = e[1].split(".")
+                        try:
+                            getattr(getattr(bpy.ops, group), name).get_rna_type()
+                            ops_ok[e[1]] = True
+                        except (KeyError, AttributeError):
+                            ops_ok[e[1]] = False
+            bad_props = [e[1] for entries in [log, *panels.values()] for e in entries if e[0] == "prop" and not e[2]]
+            return {"call": res, "seconds": seconds, "before": before, "after": counts(), "body": f,
+                    "panel_labels": [e[1] for e in log if e[0] == "label"], "panel_polls": polls,
+                    "panel_operators": ops_ok, "panel_bad_props": bad_props}
+
+        @step("fit_body")
+        def _():
+            settings(frames="0", results=str(work / "results"))
+            scene.frame_set(2)
+            before = counts()
+            res = call(bpy.ops.fz.fit_body)
+            body = bpy.context.view_layer.objects.active
+            f = body_facts(body) if body is not None and body.get("fz_kind") == "body" else None
+            ply = writer.fit_paths(work / "results" / "ours", REC_F, FR[1])["mesh"]
+            ply_err = None
+            if ply.is_file() and body is not None:
+                verts, _ = writer.read_fit_mesh(ply)
+                scene.frame_set(2)
+                ply_err = float(np.abs(world_vertices(body) - verts).max())
+            settings()
+            return {"call": res, "before": before, "after": counts(), "body": f, "ply": str(ply),
+                    "ply_written": ply.is_file(), "run_json": (work / "results" / "ours" / "run.json").is_file(),
+                    "ply_error": ply_err}
+
+        @step("threaded")
+        def _():
+            """The worker-thread path the interface takes, driven by hand (no timers in the module):
+            the same state machine as the modal operator, fed with fake TIMER / ESC events."""
+            req = fit_op.fit_request(bpy.context, names=FR[:1])
+            result = {}
+
+            class FakeOp(jobop.JobOperator):
+                def __init__(self, work_fn, key):
+                    self.reports, self._title, self._work_fn, self._key = [], "test fit", work_fn, key
+
+                def report(self, kind, msg):
+                    self.reports.append([sorted(kind), msg])
+
+                def finish(self, context, res):
+                    result[self._key] = res
+                    return {"FINISHED"}
+
+            def drive(op, first_event=None):
+                op.begin_modal(bpy.context, work=op._work_fn)
+                busy = jobs.busy()
+                seen, ret, t0 = set(), None, time.monotonic()
+                if first_event is not None:
+                    esc = op.modal(bpy.context, first_event)
+                else:
+                    esc = None
+                while ret is None and time.monotonic() - t0 < 120:
+                    time.sleep(0.05)
+                    passthrough = op.modal(bpy.context, _FakeEvent("MOUSEMOVE"))
+                    r = op.modal(bpy.context, _FakeEvent("TIMER"))
+                    seen.add(tuple(op._job.last_progress[:2]))
+                    if r != {"PASS_THROUGH"}:
+                        ret = r
+                return {"ret": sorted(ret) if ret else None, "busy_while_running": busy,
+                        "other_events": sorted(passthrough), "progress_states": len(seen),
+                        "esc": sorted(esc) if esc else None, "reports": op.reports}
+
+            full = drive(FakeOp(real_fit_work(req), "full"))
+            full["fitted"] = result["full"].fitted if "full" in result else None
+            full["busy_after"] = jobs.busy()
+            # Esc right away: the worker stops at its next check, nothing is fitted
+            cancel = drive(FakeOp(real_fit_work(fit_op.fit_request(bpy.context, names=FR[:2])), "cancel"),
+                           first_event=_FakeEvent("ESC", "PRESS"))
+            b2 = result.get("cancel")
+            cancel.update(cancelled=b2.cancelled if b2 else None, fitted=b2.fitted if b2 else None,
+                          busy_after=jobs.busy())
+            return {"full": full, "cancel": cancel}
+
+        @step("regions")
+        def _():
+            settings()
+            scene.frame_set(1)
+            body = bpy.data.objects.get(f"ours {REC_F}")
+            rb.select_only(bpy.context, [body], active=body)
+            before = counts()
+            res = call(bpy.ops.fz.compute_regions)
+            objs = {o.get("fz_kind"): o for o in scene.objects if o.get("fz_kind") in ("free_zone", "shadow_volume")}
+            fz, sv = objs.get("free_zone"), objs.get("shadow_volume")
+            # the same request straight through the engine
+            ref = jobs.Job("ref", tasks.regions_work(tasks.RegionsRequest(
+                data_root=str(data_root), recording=REC_F, frame=FR[0], overrides=tuple(FAST_OVERRIDES),
+                params=rb.body_params(body, 0)))).run_sync()
+            first = {"names": sorted(o.name for o in objs.values()),
+                     "points": {"free_zone": len(fz.data.vertices), "shadow_volume": len(sv.data.vertices)},
+                     "materials": [fz.data.materials[0].name, sv.data.materials[0].name],
+                     "colors": [list(fz.data.materials[0].diffuse_color)[:3],
+                                list(sv.data.materials[0].diffuse_color)[:3]],
+                     "collection": [c.name for c in fz.users_collection],
+                     "centre_source": fz.get("fz_centre_source"),
+                     "evaluated_points": [len(p.points) for inst in bpy.context.evaluated_depsgraph_get().object_instances
+                                          if inst.object.original in (fz, sv) and inst.object.type == "POINTCLOUD"
+                                          for p in [inst.object.data]]}
+            p = scene.fz_fit
+            p.show_free_zone = False
+            hidden = {"fz": [fz.hide_viewport, fz.hide_render], "sv": [sv.hide_viewport, sv.hide_render]}
+            p.show_free_zone = True
+            p.show_shadow_volume = False
+            hidden2 = {"fz": [fz.hide_viewport, fz.hide_render], "sv": [sv.hide_viewport, sv.hide_render]}
+            p.show_shadow_volume = True
+            mid = counts()
+            # again, with nothing selected: around the scan, replacing the first two
+            rb.select_only(bpy.context, [], active=None)
+            bpy.context.view_layer.objects.active = None
+            res2 = call(bpy.ops.fz.compute_regions)
+            objs2 = [o for o in scene.objects if o.get("fz_kind") in ("free_zone", "shadow_volume")]
+            return {"call": res, "before": before, "mid": mid, "after": counts(), **first,
+                    "engine_points": {"free_zone": int(len(ref.free_zone)), "shadow_volume": int(len(ref.shadow_volume))},
+                    "hidden_fz_off": hidden, "hidden_sv_off": hidden2,
+                    "call2": res2, "after_second": len(objs2), "names2": sorted(o.name for o in objs2),
+                    "centre_source2": sorted(o.get("fz_centre_source") for o in objs2)}
+
+        @step("compare")
+        def _():
+            settings()
+            scene.frame_set(1)
+            before = counts()
+            t0 = time.monotonic()
+            res = call(bpy.ops.fz.compare_methods)
+            seconds = time.monotonic() - t0
+            coll = scene.collection.children.get(f"FZ compare {REC_F} frame 1")
+            bodies = [o for o in coll.objects if o.get("fz_kind") == "body"] if coll else []
+            per = {b.get("fz_method"): body_facts(b) for b in bodies}
+            return {"call": res, "seconds": seconds, "before": before, "after": counts(),
+                    "collection": coll.name if coll else None, "bodies": per}
+
+        @step("compare_side_by_side")
+        def _():
+            """The side-by-side option, on the batch of the compare above (no refit)."""
+            batch = captured.get(tuple(tasks.THREE_METHODS))
+            real = tasks.fit_work
+            tasks.fit_work = lambda req: (lambda progress, should_stop: batch)
+            colls = set(bpy.data.collections)
+            try:
+                scene.fz_fit.compare_offset = 1.0
+                res = call(bpy.ops.fz.compare_methods)
+            finally:
+                tasks.fit_work = real
+                scene.fz_fit.compare_offset = 0.0
+            coll = next((c for c in bpy.data.collections if c not in colls), None)
+            rigs = {o.get("fz_method"): list(o.location) for o in coll.objects if o.get("fz_kind") == "rig"} if coll else {}
+            new_name = coll.name if coll else None
+            c2w = ds.cam2world(ds.scene_name(REC_F))
+            x = np.array([c2w[0, 0], c2w[1, 0], 0.0])
+            x /= np.linalg.norm(x)
+            body = next(o for o in coll.objects if o.get("fz_kind") == "body" and o.get("fz_method") == "prox-d")
+            return {"call": res, "rig_locations": rigs, "camera_x": x.tolist(), "prox_d": body_facts(body),
+                    "collection": new_name}
+
+        @step("build_failures")
+        def _():
+            """Failures while building a fitted body, on cached fits: nothing may be left behind."""
+            batch = captured.get(("ours",))
+            real = tasks.fit_work
+            tasks.fit_work = lambda req: (lambda progress, should_stop: batch)
+
+            def patch_attr(owner, attr, replacement):
+                def apply():
+                    original = getattr(owner, attr)
+                    setattr(owner, attr, replacement(original))
+                    return lambda: setattr(owner, attr, original)
+                return apply
+
+            def raising(original):
+                def f(*a, **k):
+                    raise RuntimeError("injected failure")
+                return f
+
+            def failing_commit(original):
+                def f(b, *a, **k):
+                    original(b, *a, **k)
+                    b.defer(lambda: (_ for _ in ()).throw(RuntimeError("injected failure at commit")), lambda: None)
+                return f
+
+            try:
+                scene.frame_start, scene.frame_end = 5, 60
+                failing("inject_properties", bpy.ops.fz.fit_sequence,
+                        patch=patch_attr(rb, "store_fit_properties", raising))
+                failing("inject_keyframes", bpy.ops.fz.fit_sequence, patch=patch_attr(rb, "write_keyframes", raising))
+                failing("inject_commit", bpy.ops.fz.fit_sequence, patch=patch_attr(rb, "set_frame_range", failing_commit))
+            finally:
+                tasks.fit_work = real
+            return {"frame_range_kept": [scene.frame_start, scene.frame_end]}
+
+        @step("figure")
+        def _():
+            settings()
+            scene.frame_set(1)
+            compare_coll = scene.collection.children.get(f"FZ compare {REC_F} frame 1")
+            body = next(o for o in compare_coll.objects if o.get("fz_kind") == "body" and o.get("fz_method") == "ours")
+            rb.select_only(bpy.context, [body], active=body)
+            path = work / "figure.png"
+            before = counts()
+            res = call(bpy.ops.fz.render_figure, filepath=str(path), cell_width=160, samples=4)
+            after = counts()
+            from PIL import Image
+
+            info = dict(fig_op.LAST)
+            cells = {}
+            if path.is_file():
+                img = np.asarray(Image.open(path).convert("RGB")).astype(np.float64)
+                for name, (x0, y0, x1, y1) in info.get("boxes", {}).items():
+                    c = img[y0:y1, x0:x1]
+                    cells[name] = {"variance": float(c.var()), "size": [x1 - x0, y1 - y0],
+                                   "not_white": float((np.abs(c - 255.0).max(axis=2) > 8).mean())}
+                colour = img[info["boxes"]["colour"][1]:info["boxes"]["colour"][3],
+                             info["boxes"]["colour"][0]:info["boxes"]["colour"][2]]
+                for m in ("ours", "prox-d", "smplify-d"):
+                    b = info["boxes"].get(f"{m} camera")
+                    if b:
+                        cells[f"{m} camera"]["differs_from_colour"] = float(
+                            (np.abs(img[b[1]:b[3], b[0]:b[2]] - colour).max(axis=2) > 20).mean())
+                whole = {"variance": float(img.var()), "size": [img.shape[1], img.shape[0]]}
+            else:
+                whole = None
+            return {"call": res, "before": before, "after": after, "path": str(path), "png": whole,
+                    "cells": cells, "coverage": info.get("coverage"), "seconds": info.get("seconds"),
+                    "warnings": info.get("warnings"), "busy_after": jobs.busy(),
+                    "figure_image": "FZ figure" in bpy.data.images}
+
+        @step("export")
+        def _():
+            body = bpy.data.objects.get(f"ours {REC_F}")
+            rb.select_only(bpy.context, [body], active=body)
+            folder = work / "export"
+            sel_before = sorted(o.name for o in bpy.context.selected_objects)
+            range_before = [scene.frame_start, scene.frame_end, scene.frame_current]
+            res = call(bpy.ops.fz.export_result, directory=str(folder))
+            base = folder / f"ours_{REC_F}"
+            files = {ext: (base.with_suffix(ext)).is_file() for ext in (".fbx", ".abc", ".npz")}
+            sizes = {ext: base.with_suffix(ext).stat().st_size for ext in files if files[ext]}
+            pkls = [writer.fit_paths(folder / "ours", REC_F, fr)["pkl"] for fr in FR]
+            npz = dict(np.load(base.with_suffix(".npz"))) if files[".npz"] else {}
+            pkl0 = writer.read_fit(pkls[0]) if pkls[0].is_file() else {}
+            stored = rb.body_params(body)
+            out_facts = {"call": res, "files": files, "sizes": sizes, "pkls": [p.is_file() for p in pkls],
+                         "npz_keys": sorted(npz), "npz_shapes": {k: list(v.shape) for k, v in npz.items()},
+                         "npz_transl_error": float(np.abs(npz["transl"] - stored["transl"]).max()) if npz else None,
+                         "pkl_keys": sorted(pkl0)[:40], "pkl_transl_error":
+                             float(np.abs(np.asarray(pkl0["transl"]) - stored["transl"][:1]).max()) if pkl0 else None,
+                         "selection_kept": sorted(o.name for o in bpy.context.selected_objects) == sel_before,
+                         "range_kept": [scene.frame_start, scene.frame_end, scene.frame_current] == range_before}
+            # round trips: Blender's own importers must show what Blender showed
+            errs = {}
+            for kind in ("fbx", "abc"):
+                before_objs = set(bpy.data.objects)
+                if kind == "fbx":
+                    bpy.ops.import_scene.fbx(filepath=str(base.with_suffix(".fbx")), anim_offset=0.0)
+                else:
+                    bpy.ops.wm.alembic_import(filepath=str(base.with_suffix(".abc")), as_background_job=False)
+                new = [o for o in bpy.data.objects if o not in before_objs]
+                mesh = next((o for o in new if o.type == "MESH"), None)
+                e = []
+                for f in body["fz_frame_numbers"]:
+                    scene.frame_set(int(f))
+                    e.append(float(np.abs(world_vertices(mesh) - world_vertices(body)).max()) if mesh else None)
+                errs[kind] = {"objects": sorted(o.type for o in new), "errors": e}
+                data = [o.data for o in new if o.data is not None]
+                bpy.data.batch_remove(new + data)
+            out_facts["roundtrip"] = errs
+            return out_facts
+    except Exception:
+        facts["errors"]["child"] = traceback.format_exc()
+    finally:
+        t0 = time.monotonic()
+        try:
+            addon_utils.disable(MODULE, default_set=True)
+        except Exception:
+            facts["errors"]["disable"] = traceback.format_exc()
+        facts["timings"]["disable"] = time.monotonic() - t0
+        facts["unregistered"] = {
+            "classes_left": [n for n in dir(bpy.types) if n.startswith(("FZ_OT_", "FZ_PT_", "FZ_Scene", "FZ_Addon"))],
+            "scene_pointer_left": hasattr(bpy.types.Scene, "fz_fit"),
+            "handlers_left": [h.__name__ for h in bpy.app.handlers.load_pre if "fz" in getattr(h, "__module__", "")],
+            "threads_left": [t.name for t in __import__("threading").enumerate() if t.name.startswith("FZ Fit")],
+        }
+        save()
+
+
 if __name__ == "__main__":
     if len(sys.argv) == 5 and sys.argv[1] == "--child":
         _child(Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]))
+    elif len(sys.argv) == 5 and sys.argv[1] == "--child-fit":
+        _child_fit(Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]))
     elif len(sys.argv) == 6 and sys.argv[1] == "--child-zip":
         _child_zip(Path(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]), Path(sys.argv[5]))
     else:

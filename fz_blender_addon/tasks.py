@@ -1,0 +1,436 @@
+"""The engine work behind the operators, as plain functions of plain requests: no bpy here.
+
+Each ``*_work(request)`` returns a ``work(progress, should_stop)`` callable for a ``jobs.Job``:
+it may run in a worker thread, so the request carries everything it needs (paths already
+resolved, preferences already read) and the result holds only numpy arrays and Python values;
+the operators turn it into Blender data on the main thread (``rig_builder``, ``convert``).
+Everything here calls the engine (``core``); nothing here computes fitting maths itself.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+THREE_METHODS = ("ours", "prox-d", "smplify-d")
+
+# The preferences' quality presets, as config overrides applied before the user's own.
+QUALITY_OVERRIDES = {
+    "fast": ("optim.max_outer=1", "optim.max_iter=5", "warm_start.max_outer=1", "init.yaw_sweep_deg=90.0"),
+    "balanced": (),
+    "best": ("optim.max_outer=5", "optim.max_iter=20", "warm_start.max_outer=3"),
+}
+METRIC_KEYS = ("nc", "vnc", "pm", "pm_sq")  # stored per frame on the body (plus time_s)
+
+
+# -- configs -----------------------------------------------------------------------------------
+def parse_overrides(text) -> list[str]:
+    """``"optim.max_outer=1; init.max_iter=3"`` (``;`` or new lines between) -> a list of
+    ``key=value`` strings (a list or tuple is returned as a list)."""
+    if text is None:
+        return []
+    if isinstance(text, (list, tuple)):
+        return [str(t).strip() for t in text if str(t).strip()]
+    return [p.strip() for p in str(text).replace("\n", ";").split(";") if p.strip()]
+
+
+def method_config(method: str, quality: str = "balanced", overrides=()) -> tuple[dict, list[str]]:
+    """(config, skipped keys): ``load_config(method)`` with the quality preset and ``overrides``
+    applied. An override whose top-level table the method does not have (``freezone.dim`` for
+    ``prox-d``) is skipped, so one list of overrides serves every method; any other bad key is
+    an error (``ParameterError``)."""
+    from ..core.errors import ParameterError
+    from ..core.fit.config import load_config, parse_assignment, set_key, validate
+
+    cfg = load_config(method)
+    skipped = []
+    for text in [*QUALITY_OVERRIDES.get(quality, ()), *parse_overrides(overrides)]:
+        key, value = parse_assignment(text)
+        try:
+            set_key(cfg, key, value)
+        except ParameterError:
+            if key.split(".")[0] not in cfg:
+                skipped.append(key)
+                continue
+            raise
+    validate(cfg)
+    return cfg, skipped
+
+
+def load_model(name: str = "anny", kwargs: dict | None = None):
+    from ..core.body import load_body_model
+
+    return load_body_model(name, **dict(kwargs or {}))
+
+
+def _dataset(root: str):
+    from ..core.data.prox import ProxDataset
+    from ..core.errors import ParameterError
+
+    if not root or not str(root).strip():
+        raise ParameterError("set the data root (a folder in PROX's layout) in the FZ Fit panel")
+    return ProxDataset(root)
+
+
+# -- fitting -----------------------------------------------------------------------------------
+@dataclass
+class FitRequest:
+    """What to fit. frames: a selection spec (``0``, ``start:stop:step``, names) unless
+    ``names`` lists the frames. out_root: results root, fits written to ``<out_root>/<method>``;
+    out_dirs: method -> exact output folder (wins over out_root); neither: in memory only."""
+
+    data_root: str
+    recording: str
+    frames: str | None = None
+    names: list | None = None
+    methods: tuple = ("ours",)
+    overrides: tuple = ()
+    quality: str = "balanced"
+    body_model: str = "anny"
+    body_model_kwargs: dict = field(default_factory=dict)
+    out_root: str | None = None
+    out_dirs: dict | None = None
+    resume: bool = False
+    overwrite: bool = False
+    warm_start: bool = True
+
+
+@dataclass
+class FrameFit:
+    """One fitted frame. params: name -> (1, n) float32, the model's parameters (world frame).
+    index: position in the recording's sorted frame list (Blender frame = index + 1).
+    status: 'fitted' or 'skipped' (already fitted, read back from the results folder)."""
+
+    name: str
+    index: int
+    params: dict
+    metrics: dict
+    seconds: float
+    flags: list
+    warm: bool = False
+    status: str = "fitted"
+
+
+@dataclass
+class MethodFits:
+    method: str
+    config: dict
+    fits: list = field(default_factory=list)      # FrameFit, in the order fitted
+    failed: list = field(default_factory=list)    # (frame name, message)
+    rig: object = None                            # core.body.rig.BodyRig over ``fits``
+    out: str | None = None
+    skipped_overrides: list = field(default_factory=list)
+
+
+@dataclass
+class FitBatch:
+    data_root: str
+    recording: str
+    scene_name: str
+    frame_count: int
+    names: list
+    model_name: str
+    methods: dict                                 # method -> MethodFits
+    cancelled: bool = False
+    warnings: list = field(default_factory=list)
+
+    @property
+    def fitted(self) -> int:
+        return sum(len(m.fits) for m in self.methods.values())
+
+
+def write_run_json(out: Path, method: str, cfg: dict, model, data_root: str, recording: str, overrides) -> None:
+    """``OUT/run.json`` the way ``fz fit`` writes it (``FZError`` when OUT holds another method)."""
+    from ..core.fit import cli as fit_cli
+
+    args = SimpleNamespace(recording=recording, data=str(data_root), set=list(overrides))
+    fit_cli._write_run_json(Path(out), method, cfg, model, args)
+
+
+def _no_person_message(ds, recording: str, name: str, flags) -> str:
+    flags = list(flags or [])
+    if "no_keypoints" in flags and ({"empty_mask", "empty_scan", "no_depth"} & set(flags)):
+        return (f"no person in frame {name} of {recording}: {ds.keypoints_path(recording, name)} has no keypoints "
+                f"and {ds.mask_path(recording, name)} no body pixels")
+    return ""
+
+
+def _read_back(out: Path, recording: str, name: str) -> tuple[dict, dict, float, list]:
+    """(params, metrics, seconds, flags) of a frame already in a results folder."""
+    import json
+
+    from ..core.data import read_fit
+    from ..core.data.writer import fit_paths
+
+    fit = read_fit(Path(out) / recording / "results" / name)
+    params = {k: np.asarray(v, np.float32).reshape(1, -1) for k, v in fit.get("model_params", {}).items()}
+    try:
+        rec = json.loads(fit_paths(out, recording, name)["metrics"].read_text())
+    except (OSError, ValueError):
+        rec = {}
+    return params, dict(rec.get("metrics") or {}), float((rec.get("timings") or {}).get("total") or 0.0), \
+        list(rec.get("flags") or [])
+
+
+def fit_work(req: FitRequest):
+    """``work(progress, should_stop) -> FitBatch``: every method of ``req`` over its frames.
+
+    Raises ``FZError`` (naming the file or the frame) when the dataset, recording, scene or
+    frame selection is bad, or when no frame at all could be fitted (not when cancelled)."""
+
+    def work(progress, should_stop) -> FitBatch:
+        import torch
+
+        from ..core.body.rig import build_rig
+        from ..core.errors import FitError
+        from ..core.fit.batch import fit_recording
+        from ..core.fit.scene_prep import prepare_scene
+
+        ds = _dataset(req.data_root)
+        rec = req.recording.strip() if req.recording else ""
+        if not rec:
+            from ..core.errors import ParameterError
+
+            raise ParameterError("set the recording in the FZ Fit panel")
+        ds.recording_dir(rec)
+        all_names = ds.frames(rec)
+        names = list(req.names) if req.names else ds.select(rec, req.frames)
+        if req.names:
+            ds.select(rec, ",".join(names))  # unknown names -> ParameterError
+        scene_name = ds.scene_name(rec)
+        total = len(names) * len(req.methods)
+        progress(0, total, "loading the scene")
+        scene = ds.load_scene(scene_name)
+        if should_stop():
+            return FitBatch(str(ds.root), rec, scene_name, len(all_names), names, "", {}, cancelled=True)
+        progress(0, total, "loading the body model")
+        model = load_model(req.body_model, req.body_model_kwargs)
+        batch = FitBatch(str(ds.root), rec, scene_name, len(all_names), names, model.name, {})
+        done = 0
+        pos = {n: i for i, n in enumerate(names)}
+        index_of = {n: i for i, n in enumerate(all_names)}
+        for method in req.methods:
+            cfg, skipped = method_config(method, req.quality, req.overrides)
+            mf = MethodFits(method, cfg, skipped_overrides=skipped)
+            batch.methods[method] = mf
+            if should_stop():
+                batch.cancelled = True
+                break
+            progress(done, total, f"{method}: preparing the scene")
+            prep = prepare_scene(scene, calibration=ds.calibration(),
+                                 sdf_dim=int(cfg.get("scene", {}).get("sdf_dim", 128)))
+            out = None
+            if req.out_dirs and method in req.out_dirs:
+                out = Path(req.out_dirs[method])
+            elif req.out_root:
+                out = Path(req.out_root) / method
+            if out is not None:
+                out.mkdir(parents=True, exist_ok=True)
+                write_run_json(out, cfg.get("method", method), cfg, model, str(ds.root), rec,
+                               [*QUALITY_OVERRIDES.get(req.quality, ()), *parse_overrides(req.overrides)])
+                mf.out = str(out)
+            progress(done, total, f"{method}: fitting {names[0]}")
+            for outcome in fit_recording(ds, rec, names, cfg, model, out=out, resume=req.resume and out is not None,
+                                         overwrite=req.overwrite, warm_start=req.warm_start, prep=prep,
+                                         should_stop=should_stop):
+                done += 1
+                idx = index_of[outcome.name]
+                if outcome.status == "fitted":
+                    r = outcome.result
+                    mf.fits.append(FrameFit(outcome.name, idx, {k: np.asarray(v, np.float32).reshape(1, -1)
+                                                                for k, v in r.params.items()},
+                                            dict(r.metrics), float(r.timings.get("total", 0.0)), list(outcome.flags),
+                                            bool(outcome.warm)))
+                elif outcome.status == "skipped":
+                    params, metrics, seconds, flags = _read_back(out, rec, outcome.name)
+                    mf.fits.append(FrameFit(outcome.name, idx, params, metrics, seconds, flags, status="skipped"))
+                else:
+                    msg = _no_person_message(ds, rec, outcome.name, outcome.flags) or \
+                        f"frame {outcome.name} of {rec}: {outcome.message}" + \
+                        (f" (flags: {', '.join(outcome.flags)})" if outcome.flags else "")
+                    mf.failed.append((outcome.name, msg))
+                nxt = pos.get(outcome.name, len(names)) + 1
+                progress(done, total, f"{method}: {outcome.name} {outcome.status}"
+                         + (f", next {names[nxt]}" if nxt < len(names) else ""))
+            if should_stop():
+                batch.cancelled = True
+            if mf.fits:
+                mf.fits.sort(key=lambda f: f.index)
+                mf.rig = build_rig(model, [{k: torch.as_tensor(v) for k, v in f.params.items()} for f in mf.fits])
+            if batch.cancelled:
+                break
+        if batch.fitted == 0 and not batch.cancelled:
+            failures = [m for mf in batch.methods.values() for _, m in mf.failed]
+            if len(failures) == 1:
+                raise FitError(failures[0])
+            raise FitError(f"none of the {len(names)} selected frame(s) of {rec} could be fitted; the first: "
+                           + (failures[0] if failures else "no frames"))
+        return batch
+
+    return work
+
+
+# -- regions -------------------------------------------------------------------------------------
+@dataclass
+class RegionsRequest:
+    """The free zone and shadow volume of one frame. params: the selected fit's (1, n) params
+    at that frame (the regions are centred on its root joint), or None (the scan centroid)."""
+
+    data_root: str
+    recording: str
+    frame: str
+    method: str = "ours"
+    overrides: tuple = ()
+    quality: str = "balanced"
+    body_model: str = "anny"
+    body_model_kwargs: dict = field(default_factory=dict)
+    params: dict | None = None
+
+
+@dataclass
+class Regions:
+    recording: str
+    frame: str
+    index: int
+    centre: np.ndarray            # (3,) world frame
+    centre_source: str            # 'fit' or 'scan'
+    free_zone: np.ndarray         # (M, 3) float32 world frame
+    shadow_volume: np.ndarray     # (K, 3) float32 world frame
+    info: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+
+
+def regions_work(req: RegionsRequest):
+    """``work(progress, should_stop) -> Regions`` with the free-zone provider the config names
+    (``make_provider``; the method's ``[freezone]`` table, or ``ours``' when it has none) and
+    the truncated shadow volume (the method's ``[tsv]`` settings, or ``ours``')."""
+
+    def work(progress, should_stop) -> Regions:
+        import torch
+
+        from ..core.errors import FitError, FZError
+        from ..core.fit.freezone import make_provider
+        from ..core.fit.scene_prep import prepare_scene
+        from ..core.fit.shadow_volume import truncated_shadow_volume
+
+        ds = _dataset(req.data_root)
+        ds.recording_dir(req.recording)
+        progress(0, 4, "loading the frame")
+        frame = ds.load_frame(req.recording, req.frame, with_color=False)
+        scene = ds.load_scene(ds.scene_name(req.recording))
+        cfg, _ = method_config(req.method, req.quality, req.overrides)
+        ours = cfg if ("freezone" in cfg and cfg.get("tsv", {}).get("use")) else method_config("ours", req.quality, req.overrides)[0]
+        fz_cfg = cfg.get("freezone") or ours.get("freezone", {})
+        tsv_cfg = cfg["tsv"] if cfg.get("tsv", {}).get("use") else ours.get("tsv", {})
+        progress(1, 4, "preparing the scene")
+        prep = prepare_scene(scene, calibration=ds.calibration(), sdf_dim=int(cfg.get("scene", {}).get("sdf_dim", 128)))
+        scan = np.asarray(frame.scan_world, np.float64).reshape(-1, 3)
+        warnings = []
+        vertices = None
+        if req.params:
+            model = load_model(req.body_model, req.body_model_kwargs)
+            with torch.no_grad():
+                out = model(**{k: torch.as_tensor(np.asarray(v, np.float32)).reshape(1, -1) for k, v in req.params.items()})
+            centre = out.joints[0, 0].double().numpy()
+            vertices = out.vertices[0]
+            source = "fit"
+        else:
+            if len(scan) == 0:
+                raise FZError(f"no person in frame {req.frame} of {req.recording}: {ds.mask_path(req.recording, req.frame)} "
+                              "has no body pixels, so there is no scan to centre the regions on (select a fitted body)")
+            centre = scan.mean(0)
+            source = "scan"
+        if should_stop():
+            return Regions(req.recording, req.frame, frame.index, centre, source, np.zeros((0, 3), np.float32),
+                           np.zeros((0, 3), np.float32), warnings=["cancelled"])
+        progress(2, 4, "free zone")
+        provider = make_provider(dict(fz_cfg))
+        zone = provider.compute(centre, frame, prep, vertices)
+        progress(3, 4, "shadow volume")
+        tsv = np.zeros((0, 3), np.float32)
+        if len(scan):
+            try:
+                tsv = truncated_shadow_volume(scan, prep.camera.center_world, None, None,
+                                              n_points=int(tsv_cfg.get("n_points", 1024)),
+                                              max_len=float(tsv_cfg.get("max_len", 0.1)),
+                                              step=float(tsv_cfg.get("step", 0.01)),
+                                              rng=int(cfg.get("seed", 0)), raycaster=prep.raycaster)
+            except FitError as e:
+                warnings.append(f"no shadow volume: {e}")
+        else:
+            warnings.append(f"no shadow volume: frame {req.frame} has an empty scan")
+        info = {"free_zone": dict(zone.info), "provider": type(provider).__name__,
+                "grid_spacing": float(fz_cfg.get("size", 2.0)) / max(int(fz_cfg.get("dim", 64)) - 1, 1)}
+        progress(4, 4, "done")
+        return Regions(req.recording, req.frame, frame.index, np.asarray(centre, np.float64),
+                       source, np.asarray(zone.points, np.float32).reshape(-1, 3), np.asarray(tsv, np.float32).reshape(-1, 3),
+                       info, warnings)
+
+    return work
+
+
+# -- export -------------------------------------------------------------------------------------
+def frame_record(method: str, recording: str, frame: str, metrics: dict, seconds: float, flags) -> dict:
+    """The metrics JSON of an exported frame (the keys ``fz fit`` writes that a body keeps)."""
+    return {"method": method, "recording": recording, "frame": frame, "status": "ok", "flags": list(flags),
+            "metrics": {k: (None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v)
+                        for k, v in metrics.items()},
+            "timings": {"total": float(seconds)}, "source": "FZ Fit Blender export"}
+
+
+def write_prox_results(out, recording: str, method: str, frames: list, body_model: str = "anny",
+                       body_model_kwargs: dict | None = None, progress=None) -> list[Path]:
+    """PROX-layout results (``write_fit``: pkl, world-frame mesh, metrics json) of stored fits.
+
+    frames: (name, params {k: (1, n)}, metrics, seconds, flags) per frame. The meshes are the
+    body model's own vertices for the params (``model(**params)``). Returns the pkl paths."""
+    import torch
+
+    from ..core.data import write_fit
+
+    model = load_model(body_model, body_model_kwargs)
+    faces = model.faces.numpy()
+    paths = []
+    for i, (name, params, metrics, seconds, flags) in enumerate(frames):
+        with torch.no_grad():
+            out_body = model(**{k: torch.as_tensor(np.asarray(v, np.float32)).reshape(1, -1) for k, v in params.items()})
+        written = write_fit(out, recording, name, params, out_body.vertices[0].numpy(), faces,
+                            frame_record(method, recording, name, metrics, seconds, flags), model.name, overwrite=True)
+        paths.append(written["pkl"])
+        if progress is not None:
+            progress(i + 1, len(frames), name)
+    return paths
+
+
+def write_params_npz(path, payload: dict) -> Path:
+    """An ``.npz`` of the arrays in ``payload`` (written atomically)."""
+    import io
+
+    from ..core.data import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(v) for k, v in payload.items()})
+    atomic_write_bytes(Path(path), buf.getvalue())
+    return Path(path)
+
+
+def color_image(data_root: str, recording: str, frame: str) -> np.ndarray:
+    """(H, W, 3) uint8 RGB colour image of a frame, mirrored like PROX's calibration (as the
+    camera sees it)."""
+    from ..core.data import read_color_image
+
+    return read_color_image(_dataset(data_root).color_path(recording, frame))
+
+
+def frame_names(data_root: str, recording: str) -> list[str]:
+    ds = _dataset(data_root)
+    return ds.frames(recording)
+
+
+def camera_of(data_root: str, recording: str):
+    """(cam2world (4, 4), colour intrinsics) of a recording's scene."""
+    ds = _dataset(data_root)
+    return ds.cam2world(ds.scene_name(recording)), ds.calibration().color_intrinsics
