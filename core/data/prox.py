@@ -101,8 +101,8 @@ def _float_array(value, shape: tuple[int, ...], path: Path, what: str) -> np.nda
 
 
 # -- the dataset -------------------------------------------------------------------------------
-def read_scene_mesh(path) -> tuple[np.ndarray, np.ndarray]:
-    """A scene mesh file (``.ply``, world frame) -> ((V, 3) float32 vertices, (F, 3) int64 faces)."""
+def read_mesh_file(path) -> tuple[np.ndarray, np.ndarray]:
+    """A triangle mesh file (``.ply``: a scene or a fitted body, world frame) -> ((V, 3) float32 vertices, (F, 3) int64 faces)."""
     import trimesh
 
     path = Path(path)
@@ -130,7 +130,7 @@ def read_cam2world(path) -> np.ndarray:
 
 def load_scene_file(ply_path, cam2world_path=None) -> Scene:
     """A scene ``.ply`` outside a dataset, with its cam2world json if given (else None)."""
-    vertices, faces = read_scene_mesh(ply_path)
+    vertices, faces = read_mesh_file(ply_path)
     cam2world = read_cam2world(cam2world_path) if cam2world_path is not None else None
     return Scene(name=Path(ply_path).stem, vertices=vertices, faces=faces, cam2world=cam2world, sdf=None, path=Path(ply_path))
 
@@ -283,7 +283,7 @@ class ProxDataset:
 
     def load_scene(self, scene_name: str) -> Scene:
         """``scenes/<scene>.ply`` (world frame), its ``cam2world`` and its SDF (or None)."""
-        vertices, faces = read_scene_mesh(self.root / "scenes" / f"{scene_name}.ply")
+        vertices, faces = read_mesh_file(self.root / "scenes" / f"{scene_name}.ply")
         return Scene(name=scene_name, vertices=vertices, faces=faces, cam2world=self.cam2world(scene_name),
                      sdf=self.load_sdf(scene_name), path=self.root / "scenes" / f"{scene_name}.ply")
 

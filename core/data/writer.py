@@ -202,13 +202,6 @@ def read_fit(path) -> dict:
 def read_fit_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     """A ``000.ply`` from ``write_fit`` -> ((V, 3) float32 world-frame metres, (F, 3) int64),
     vertex order as written."""
-    import trimesh
+    from .prox import read_mesh_file
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputFileError(path, "file not found")
-    try:
-        mesh = trimesh.load(str(path), process=False, force="mesh")
-    except Exception as e:  # trimesh raises many kinds on a broken file
-        raise InputFileError(path, f"cannot read the mesh ({e})") from e
-    return np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64)
+    return read_mesh_file(path)
