@@ -47,14 +47,12 @@ class Job:
         try:
             result = self._work(self._progress, self._cancel.is_set)
         except BaseException as e:  # noqa: BLE001 - reported to the main thread, never lost
-            self._events.put(("error", e, traceback.format_exc()))
+            event = ("error", e, traceback.format_exc())
         else:
-            self._events.put(("done", result))
-        finally:
-            self.finished = True
-            with _lock:
-                if self in _active:
-                    _active.remove(self)
+            event = ("done", result)
+        # free the slot before the main thread can see the end, so "busy" is over by then
+        self.release()
+        self._events.put(event)
 
     def claim(self) -> None:
         """Become the one running job (``JobBusy`` when another runs); ``start`` and

@@ -777,6 +777,9 @@ class _FakeEvent:
 
 def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901 - one long, linear script
     os.environ["BLENDER_USER_RESOURCES"] = str(work / "blender_user")
+    # the engine's usual cache (as `make test` sets it), not the fresh Blender user folder's, or
+    # Anny's cache would be rebuilt (about a minute) on every run
+    os.environ.setdefault("FZ_CACHE_DIR", str(Path.home() / ".cache" / "fz_fit"))
     fixture = json.loads(fixture_path.read_text())
     data_root, REC_F, FR = Path(fixture["root"]), fixture["recording"], fixture["frames"]
     facts: dict = {"errors": {}, "timings": {}, "failures": {}}

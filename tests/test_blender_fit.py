@@ -188,12 +188,12 @@ def test_fit_body_results_match_what_blender_shows(facts):
 def test_worker_thread_progress_and_cancel(facts):
     t = facts["threaded"]
     full, cancel = t["full"], t["cancel"]
-    assert full["ret"] == ["FINISHED"] and full["fitted"] == 1
-    assert full["busy_while_running"] and not full["busy_after"]
-    assert full["other_events"] == ["PASS_THROUGH"]  # the interface keeps its events
-    assert full["progress_states"] >= 2
-    assert cancel["esc"] == ["RUNNING_MODAL"] and cancel["cancelled"] is True and cancel["fitted"] == 0
-    assert not cancel["busy_after"]
+    assert full["ret"] == ["FINISHED"] and full["fitted"] == 1, t
+    assert full["busy_while_running"] and not full["busy_after"], t
+    assert full["other_events"] == ["PASS_THROUGH"], t  # the interface keeps its events
+    assert full["progress_states"] >= 2, t
+    assert cancel["esc"] == ["RUNNING_MODAL"] and cancel["cancelled"] is True and cancel["fitted"] == 0, t
+    assert not cancel["busy_after"], t
 
 
 # -- regions ----------------------------------------------------------------------------------------------
