@@ -92,14 +92,6 @@ def build_anny(topology: str = DEFAULT_TOPOLOGY, progress=None):
     """Construct the raw ``anny.Anny`` model (float32). The first call builds Anny's cache
     (about a minute); later calls take a second or two. ``progress(msg)`` is told about it."""
     try:
-        import warp  # anny's skinning backend: keep its start-up banner out of our output
-
-        warp.config.quiet = True
-        if hasattr(warp, "LOG_WARNING"):
-            warp.config.log_level = warp.LOG_ERROR if hasattr(warp, "LOG_ERROR") else warp.LOG_WARNING
-    except ImportError:  # pragma: no cover
-        pass
-    try:
         import anny
         import anny.paths
     except ImportError as exc:  # pragma: no cover - depends on the install
@@ -112,7 +104,10 @@ def build_anny(topology: str = DEFAULT_TOPOLOGY, progress=None):
         progress(f"building Anny's model cache in {cache} (first run, about a minute)")
     t0 = time.time()
     topo = "default" if topology == "default" else topology
-    model = anny.Anny(topology=topo) if topo != "default" else anny.Anny()
+    # torch skinning: faster than warp's on a CPU for one body (7.2 vs 8.8 ms forward + backward,
+    # measured with benchmarks/bench_body_models.py); warp is still needed once, to build the cache
+    kwargs = {"skinning_method": "lbs"}
+    model = anny.Anny(topology=topo, **kwargs) if topo != "default" else anny.Anny(**kwargs)
     model = model.to(torch.float32)
     if progress and first:
         progress(f"Anny cache built in {time.time() - t0:.0f} s")
@@ -146,6 +141,7 @@ class AnnyBody(BodyModel):
 
     def __init__(self, topology: str = DEFAULT_TOPOLOGY, progress=None, _raw_model=None):
         super().__init__()
+        self._rest_cache = None
         self.topology = topology
         self.anny = _raw_model if _raw_model is not None else build_anny(topology, progress)
         labels = list(self.anny.bone_labels)
@@ -164,7 +160,17 @@ class AnnyBody(BodyModel):
         pairs_path = paths.asset_path(volume_pairs_asset_name(topology))
         pairs = np.load(pairs_path) if pairs_path.exists() else np.zeros((0, 2), np.int64)
         self.register_buffer("volume_pairs", torch.as_tensor(pairs, dtype=torch.long), persistent=False)
+        self._rest_cache = None
         self.parts = self._make_parts()
+        self._rest_cache = None
+
+    def train(self, mode: bool = True):
+        self._rest_cache = None  # Anny's rest model differs between train and eval mode
+        return super().train(mode)
+
+    def _apply(self, fn, *args, **kwargs):
+        self._rest_cache = None  # .to(), .float(), ... change the numbers
+        return super()._apply(fn, *args, **kwargs)
 
     # -- interface ---------------------------------------------------------------------------
     def _run(self, global_orient=None, transl=None, body_pose=None, betas=None):
@@ -184,7 +190,10 @@ class AnnyBody(BodyModel):
         delta = torch.eye(4, dtype=bp.dtype, device=bp.device).repeat(B, len(self.bone_labels), 1, 1)
         delta = delta.index_put((torch.arange(B)[:, None], self._bone_index[None, :]),
                                 torch.nn.functional.pad(R_joint_anny, (0, 1, 0, 1)) + _hom_corner(bp))
-        out = self.anny(pose_parameters=delta, phenotype_kwargs=be + 0.5)
+        out = self._rest_model(be)
+        transforms, bone_poses = self.anny.get_bone_transforms(delta, out["rest_bone_poses"])
+        verts = self.anny.get_skinned_vertices(out["rest_vertices"].expand(B, -1, -1), transforms)
+        out = dict(out, vertices=verts, bone_poses=bone_poses)
         root = out["rest_bone_heads"][:, 0] @ C.T  # (B, 3) canonical
         R = axis_angle_to_matrix(go)  # (B, 3, 3)
         G = torch.zeros(B, 4, 4, dtype=R.dtype, device=R.device)
@@ -192,6 +201,26 @@ class AnnyBody(BodyModel):
         G[:, :3, 3] = root - (R @ root.unsqueeze(-1)).squeeze(-1) + tr
         G[:, 3, 3] = 1.0
         return out, G
+
+    def _rest_model(self, betas: torch.Tensor) -> dict:
+        """Anny's rest model (rest vertices, bone heads and poses, Anny frame) for ``betas`` (B, 11).
+
+        It depends on the shape only and is a third of a forward pass, so it is kept for the last
+        ``betas`` seen without a gradient (stages that freeze the shape, and every no-grad pass).
+        """
+        cacheable = not (betas.requires_grad and torch.is_grad_enabled())
+        key = (tuple(betas.shape), betas.dtype, betas.detach().cpu().numpy().tobytes()) if cacheable else None
+        if key is not None and self._rest_cache is not None and self._rest_cache[0] == key:
+            return self._rest_cache[1]
+        a = self.anny
+        pheno = betas + 0.5
+        zeros = lambda labels: pheno.new_zeros(1, len(labels))  # noqa: E731
+        coeffs = a._get_phenotype_blendshape_coefficients(pheno, zeros(a.local_change_labels),
+                                                          zeros(a.facial_action_labels))
+        rest = a.get_rest_model(coeffs)
+        if key is not None:
+            self._rest_cache = (key, {k: v.detach() for k, v in rest.items()})
+        return rest
 
     def forward(self, global_orient=None, transl=None, body_pose=None, betas=None) -> BodyOutput:
         """See ``BodyModel``. Returns vertices (B, V, 3), joints = Anny's 104 bone heads, BODY_25."""
