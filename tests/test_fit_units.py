@@ -128,9 +128,9 @@ def test_keypoint_and_tsv_terms_vanish_at_the_truth():
     shifted = kp[:, :2] + torch.tensor([3.0, 4.0])
     assert float(T.keypoints_2d(shifted, kp, w)) == pytest.approx(21 / 25 * T.gm(torch.tensor(25.0), 100.0).item(), rel=1e-5)
     pts = torch.rand(50, 3)
-    sv, ms = T.tsv_two_sided(pts, pts.clone(), NearestIndex(pts.numpy()), 0.1)
+    sv, ms = T.tsv_two_sided(pts, pts.clone(), 0.1)
     assert float(sv) == 0.0 and float(ms) == 0.0
-    sv, ms = T.tsv_two_sided(pts + torch.tensor([0.0, 0.0, 5.0]), pts, NearestIndex(pts.numpy()), 0.1)
+    sv, ms = T.tsv_two_sided(pts + torch.tensor([0.0, 0.0, 5.0]), pts, 0.1)
     assert float(sv) == pytest.approx(0.01, rel=1e-2) and float(ms) == pytest.approx(0.01, rel=1e-2)
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from ..errors import InputFileError, ParameterError
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-METHODS = ("smplify-d", "prox-d", "ours", "ours-no-fz", "ours-no-tsv", "ours-no-vm")
+METHODS = ("smplify-d", "prox-d", "ours", "ours-no-fz", "ours-no-tsv", "ours-no-vm", "ours-fznet")
 
 
 def config_path(method: str) -> Path:
@@ -168,3 +168,10 @@ def validate(cfg: dict, path=None) -> None:
     for k in ("terms", "optim", "init"):
         if not isinstance(cfg.get(k), dict):
             raise ParameterError(f"{where}config needs a [{k}] table")
+    for table in ("terms", "tsv"):
+        mode = cfg.get(table, {}).get("nearest", "exact")
+        if mode not in ("exact", "candidates"):
+            raise ParameterError(f"{where}{table}.nearest must be 'exact' or 'candidates', got {mode!r}")
+    bad = set(cfg.get("warm_start", {}).get("freeze", [])) - KNOWN_PARAMS
+    if bad:
+        raise ParameterError(f"{where}warm_start.freeze: unknown parameter(s) {sorted(bad)}")

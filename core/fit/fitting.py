@@ -20,6 +20,7 @@ import torch
 
 from ..body.volume_points import internal_points
 from ..errors import FitError
+from ..threads import torch_threads
 from . import init as fit_init
 from .freezone import make_provider
 from .optimizer import run_stage
@@ -105,18 +106,25 @@ def _run_stage(ctx, frame, prep, model, cfg, st, params, provider, warm, timings
     ocfg = cfg["optim"]
     weights = dict(st.get("weights", {}))
     name = st.get("name", "stage")
-    ctx.freezone = None
+    zone, ctx.freezone = ctx.freezone, None
     if float(weights.get("fz", 0.0)) != 0.0:
         with torch.no_grad():
             out = model(**params)
         centre = out.joints[0, 0].numpy().astype(np.float64)
-        ctx.freezone = provider.compute(centre, frame, prep, out.vertices[0])
-        timings["stages"][f"{name}_freezone"] = ctx.freezone.info.get("seconds", 0.0)
+        reuse = float(cfg.get("freezone", {}).get("reuse_within", 0.0))
+        if zone is None or np.linalg.norm(centre - zone.info.get("centre", np.inf)) > reuse:
+            # a new zone around the current root (the previous stage's is kept while the root
+            # stays within ``freezone.reuse_within`` metres of where it was computed)
+            zone = provider.compute(centre, frame, prep, out.vertices[0])
+            zone.info["centre"] = centre
+            timings["stages"][f"{name}_freezone"] = zone.info.get("seconds", 0.0)
+        ctx.freezone = zone
         if ctx.freezone.field is None:
             _add(flags, "empty_free_zone")
             ctx.freezone = None
     energy = Energy(ctx, weights, params)
-    names = [n for n in st.get("optimise", []) if n in params]
+    frozen = set(cfg.get("warm_start", {}).get("freeze", [])) if warm else set()
+    names = [n for n in st.get("optimise", []) if n in params and n not in frozen]
     default_outer = cfg.get("warm_start", {}).get("max_outer", ocfg.get("max_outer", 3)) if warm else ocfg.get("max_outer", 3)
     rep = run_stage([params[n] for n in names], energy, refresh=energy.refresh,
                     max_outer=int(st.get("max_outer", default_outer)),
@@ -143,6 +151,13 @@ def _record(timings, stages_run, st, i, rep, energy, seconds, flags):
 
 def fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
               freezone_provider=None) -> FitResult:
+    """Fit ``model`` to ``frame``: see ``_fit_frame``; runs with ``optim.threads`` torch threads."""
+    with torch_threads(int(config.get("optim", {}).get("threads", 1) or 0)):
+        return _fit_frame(frame, scene_prep, model, config, init, freezone_provider)
+
+
+def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
+               freezone_provider=None) -> FitResult:
     """Fit ``model`` to ``frame`` (a ``core.data.Frame``) in the scene of ``scene_prep``.
 
     config: a method config (``config.load_config``). init: (1, n) torch parameters of a previous
@@ -188,22 +203,35 @@ def fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
             params, info = fit_init.initialise(ctx, frame, base)
             timings["stages"]["init"] = time.perf_counter() - t0
             stages_run.append({"name": "init", **{k: v for k, v in info.items() if k != "target"}})
-        provider = freezone_provider or make_provider(cfg.get("freezone", {}))
+        fz_cfg = {k: v for k, v in cfg.get("freezone", {}).items() if k != "reuse_within"}
+        provider = freezone_provider or make_provider(fz_cfg)
         warm = init is not None and "warm_start" in timings
         stage_list = _stage_list(cfg, warm)
         candidates = stages_run[-1].pop("candidates", []) if stages_run and stages_run[-1]["name"] == "init" else []
         if len(candidates) > 1 and stage_list:
-            # the init's candidates (a start and its flip) each run the first stage; the lower
-            # energy wins and the fit goes on from it
+            # the init's candidates (a start and its flip, ...) race on the first stage: each runs
+            # ``init.screen_iter`` L-BFGS iterations of it (0: the whole stage), the lowest energy
+            # wins and runs the whole stage from there
             i, st = stage_list[0]
+            screen = int(cfg.get("init", {}).get("screen_iter", 0) or 0)
+            st_race = dict(st, max_outer=1, max_iter=screen) if screen > 0 else st
             results = []
             for q in candidates:
                 q = {k: v.detach().clone() for k, v in q.items()}
-                rep, energy, dt = _run_stage(ctx, frame, scene_prep, model, cfg, st, q, provider, warm, timings, flags)
+                rep, energy, dt = _run_stage(ctx, frame, scene_prep, model, cfg, st_race, q, provider, warm, timings, flags)
                 results.append((rep.losses[-1], q, rep, energy, dt))
             results.sort(key=lambda t: t[0])
             _, params, rep, energy, dt = results[0]
-            _record(timings, stages_run, st, i, rep, energy, sum(r[4] for r in results), flags)
+            race_seconds = sum(r[4] for r in results)
+            if screen > 0:
+                rep2, energy2, dt2 = _run_stage(ctx, frame, scene_prep, model, cfg, st, params, provider, warm, timings, flags)
+                for r in results:  # the race's cost counts for the stage
+                    energy2.evaluations += r[3].evaluations
+                    for k, v in r[3].term_seconds.items():
+                        energy2.term_seconds[k] = energy2.term_seconds.get(k, 0.0) + v
+                rep2.losses = [rep.losses[0]] + rep2.losses
+                rep, energy, race_seconds = rep2, energy2, race_seconds + dt2
+            _record(timings, stages_run, st, i, rep, energy, race_seconds, flags)
             stages_run[-1]["candidate_losses"] = [r[0] for r in results]
             stage_list = stage_list[1:]
         for i, st in stage_list:

@@ -1,13 +1,13 @@
 """The free zone: where the body may be, as points plus a precomputed distance field.
 
 ``FreeZone`` holds the free-zone points (M, 3) (world frame, metres) and a ``DenseGrid`` of the
-unsigned distance to the nearest of them, computed ONCE per stage with ``distance_field`` and
+unsigned distance to the nearest of them, computed ONCE per stage (a distance transform) and
 read per evaluation by trilinear lookup (O(N), no N x M chamfer). The FZ term robustifies that
 distance for the body's internal points (method-spec C).
 
 A provider implements ``compute(centre_world, frame, prep, current_vertices) -> FreeZone``.
 ``GeometricFreeZone`` (here) derives the zone from geometry alone; the learned network of
-method-spec A plugs into the same protocol as a separate provider.
+method-spec A (``core.freezone``, ``provider = "fznet"``) plugs into the same protocol.
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from ..geometry.grid import DenseGrid, grid_points
-from ..geometry.nearest import distance_field
+from ..geometry.nearest import mask_distance_field
 
 
 @dataclass(eq=False)
@@ -143,17 +143,35 @@ class GeometricFreeZone:
             free[idx[~np.isfinite(d)]] = False
         points = nodes[free].astype(np.float32)
         info["points"] = int(len(points))
-        fld = distance_field(points, lo, hi, self.dim) if len(points) else None
+        fld = mask_distance_field(free.reshape((self.dim,) * 3), lo, hi) if len(points) else None
         info["seconds"] = time.perf_counter() - t0
         return FreeZone(points=points, field=fld, info=info)
 
 
+GEOMETRIC_KEYS = {"dim", "size", "sdf_margin", "floor_margin", "carve_margin", "stride", "reach"}
+
+
 def make_provider(cfg: dict) -> FreeZoneProvider:
-    """A provider from the ``[freezone]`` config table (``provider = "geometric"``)."""
+    """A provider from the ``[freezone]`` config table.
+
+    ``provider = "geometric"``: ``GeometricFreeZone`` (here). ``provider = "fznet"``: the trained
+    network (``core.freezone.provider.FZNetFreeZone``); the table's keys that only the geometric
+    zone has (``sdf_margin``, ``carve_margin``, ``stride``, ``reach``) are ignored, so
+    ``--set freezone.provider=fznet`` works on any method config.
+    """
+    from ..errors import ParameterError
+
     cfg = dict(cfg or {})
     kind = cfg.pop("provider", "geometric")
-    if kind != "geometric":
-        from ..errors import ParameterError
+    if kind == "geometric":
+        unknown = set(cfg) - GEOMETRIC_KEYS
+        if unknown:
+            raise ParameterError(f"unknown [freezone] keys for provider 'geometric': {', '.join(sorted(unknown))}")
+        return GeometricFreeZone(**cfg)
+    if kind == "fznet":
+        from ..freezone.provider import make_fznet_provider
 
-        raise ParameterError(f"free-zone provider '{kind}' is not available (known: geometric)")
-    return GeometricFreeZone(**cfg)
+        for key in GEOMETRIC_KEYS - {"dim", "size", "floor_margin"}:
+            cfg.pop(key, None)
+        return make_fznet_provider(cfg)
+    raise ParameterError(f"free-zone provider '{kind}' is not available (known: geometric, fznet)")

@@ -17,6 +17,7 @@ from ..body.base import CONTACT_PARTS
 from ..body.volume_points import internal_points
 from ..geometry.nearest import NearestIndex
 from . import terms as T
+from .correspondences import Correspondences
 
 
 @dataclass(eq=False)
@@ -123,6 +124,19 @@ class Energy:
             self.w.pop("m2sv", None)
         if ctx.freezone is None:
             self.w.pop("fz", None)
+        trees = {}
+        if ctx.scan_index is not None:
+            trees["m2s"] = ctx.scan_index.tree
+        if ctx.tsv_index is not None:
+            trees["m2sv"] = ctx.tsv_index.tree
+        depth_mode = self.tcfg.get("nearest", "exact")
+        tsv_mode = ctx.cfg.get("tsv", {}).get("nearest", "exact")
+        self.corr = Correspondences({"s2m": depth_mode, "m2s": depth_mode, "sv2m": tsv_mode, "m2sv": tsv_mode},
+                                    int(self.tcfg.get("nearest_k", 8)), trees)
+
+    def body_points(self, verts: torch.Tensor) -> torch.Tensor:
+        """(P, 3) the points the FZ / TSV terms match: internal points (volume) or vertices."""
+        return internal_points(verts[None], self.ctx.model.volume_pairs)[0] if self.volume else verts
 
     def forward(self):
         return self.ctx.model(**self.params)
@@ -146,6 +160,15 @@ class Energy:
             self.dense_vis_idx = torch.nonzero(dense_vis).reshape(-1)
             self.vis_nonhead_idx = torch.nonzero(vis_t & self.ctx.nonhead).reshape(-1)
         self.contact_normals = n[self.ctx.contact_idx]
+        c, corr = self.ctx, self.corr
+        if "s2m" in self.w and corr.uses_candidates("s2m"):
+            corr.refresh("s2m", c.scan, dense_surface(v, c.edges, self.faces_t)[self.dense_vis_idx])
+        if "m2s" in self.w and corr.uses_candidates("m2s"):
+            corr.refresh("m2s", v[self.vis_nonhead_idx], c.scan)
+        if ("sv2m" in self.w or "m2sv" in self.w) and corr.uses_candidates("sv2m", "m2sv"):
+            bp = self.body_points(v)
+            corr.refresh("sv2m", c.tsv, bp)
+            corr.refresh("m2sv", bp, c.tsv)
 
     def __call__(self) -> torch.Tensor:
         c, w, tc = self.ctx, self.w, self.tcfg
@@ -172,20 +195,23 @@ class Energy:
         run("pose_prior", lambda: T.pose_prior_term(p["body_pose"], self.limits, tc.get("pose_limit_weight", 100.0)))
         run("bending", lambda: T.bending_term(p["body_pose"], self.bend))
         run("shape", lambda: T.shape_term(p["betas"]))
-        run("s2m", lambda: T.s2m(c.scan, dense_surface(verts, c.edges, self.faces_t)[self.dense_vis_idx], tc["s2m_sigma"]))
-        run("m2s", lambda: T.m2s(verts[self.vis_nonhead_idx], c.scan_index, tc["m2s_sigma"]))
+        sq = self.corr.sq
+        run("s2m", lambda: T.s2m(c.scan, dense_surface(verts, c.edges, self.faces_t)[self.dense_vis_idx], tc["s2m_sigma"],
+                                 sq=lambda x, y: sq("s2m", x, y)))
+        run("m2s", lambda: T.m2s(verts[self.vis_nonhead_idx], c.scan, tc["m2s_sigma"], sq=lambda x, y: sq("m2s", x, y)))
         run("ray", lambda: T.ray_distance(verts[self.vis_idx], c.camera_center, c.scan_mean_distance))
         run("sdf", lambda: T.sdf_penetration(verts, c.prep.sdf_lookup))
         run("contact", lambda: T.contact(verts[c.contact_idx], self.contact_normals, c.prep,
                                          tc["contact_sigma"], tc["contact_angle_deg"]))
         if any(k in w for k in ("fz", "sv2m", "m2sv")):
             s = clock()
-            body_pts = internal_points(verts[None], c.model.volume_pairs)[0] if self.volume else verts
+            body_pts = self.body_points(verts)
             secs["internal_points"] = secs.get("internal_points", 0.0) + clock() - s
             run("fz", lambda: T.free_zone(body_pts, c.freezone, tc["fz_sigma"]))
             if "sv2m" in w or "m2sv" in w:
                 s = clock()
-                sv, ms = T.tsv_two_sided(body_pts, c.tsv, c.tsv_index, tc["tsv_sigma"])
+                sv, ms = T.tsv_two_sided(body_pts, c.tsv, tc["tsv_sigma"], sq_sv2m=lambda x, y: sq("sv2m", x, y),
+                                         sq_m2sv=lambda x, y: sq("m2sv", x, y))
                 secs["tsv"] = secs.get("tsv", 0.0) + clock() - s
                 vals["sv2m"], vals["m2sv"] = sv, ms
         total = verts.new_zeros(())

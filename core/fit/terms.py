@@ -15,19 +15,10 @@ import numpy as np
 import torch
 
 from ..body.pose_prior import bending_prior, pose_prior
-from scipy.spatial import cKDTree
-
 from ..geometry.nearest import NearestIndex
+from .correspondences import exact_sq
 
 KD_WORKERS = 1  # single-threaded k-d queries: the point counts are small, threads cost more
-
-
-def nearest_sq(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """(N,) squared distance from each of ``x`` (N, 3) to its nearest point of ``y`` (M, 3), both
-    torch; the k-d tree is built on ``y.detach()``; differentiable w.r.t. both."""
-    yn = y.detach().cpu().numpy()
-    idx = cKDTree(yn).query(x.detach().cpu().numpy(), k=1, workers=KD_WORKERS)[1]
-    return ((x - y[torch.as_tensor(idx)]) ** 2).sum(-1)
 
 
 def index_sq(x: torch.Tensor, index: NearestIndex) -> tuple[torch.Tensor, torch.Tensor]:
@@ -36,6 +27,7 @@ def index_sq(x: torch.Tensor, index: NearestIndex) -> tuple[torch.Tensor, torch.
     idx = torch.as_tensor(index.tree.query(x.detach().cpu().numpy(), k=1, workers=KD_WORKERS)[1])
     y = index._targets(x.dtype, x.device)[idx]
     return ((x - y) ** 2).sum(-1), idx
+
 
 # BODY_25 indices whose 2D keypoint weight is 0 (neck 1, mid-hip 8, hips 9 and 12): OpenPose
 # places them differently from the body models' joints (method-spec D).
@@ -68,22 +60,21 @@ def keypoints_2d(pred_px: torch.Tensor, keypoints: torch.Tensor, joint_weights: 
     return (keypoints[:, 2] * joint_weights * gm(r2, sigma)).mean()
 
 
-def s2m(scan_world: torch.Tensor, visible_vertices: torch.Tensor, sigma: float = 0.2) -> torch.Tensor:
+def s2m(scan_world: torch.Tensor, visible_vertices: torch.Tensor, sigma: float = 0.2, sq=exact_sq) -> torch.Tensor:
     """Scan -> mesh, m^2: mean over scan points (N, 3) of gm(squared distance to the nearest
-    visible body vertex (K, 3)). The body vertices move, so the k-d tree is rebuilt per call."""
+    visible body surface point (K, 3)). ``sq(x, y)`` -> (N,) squared nearest distances (default:
+    exact, a k-d tree per call; the energy passes its ``Correspondences``)."""
     if len(visible_vertices) == 0 or len(scan_world) == 0:
         return visible_vertices.sum() * 0.0
-    d2 = nearest_sq(scan_world, visible_vertices)
-    return gm(d2, sigma).mean()
+    return gm(sq(scan_world, visible_vertices), sigma).mean()
 
 
-def m2s(vertices: torch.Tensor, scan_index: NearestIndex, sigma: float = 0.5) -> torch.Tensor:
+def m2s(vertices: torch.Tensor, scan_world: torch.Tensor, sigma: float = 0.5, sq=exact_sq) -> torch.Tensor:
     """Mesh -> scan, m^2: mean over body vertices (K, 3) (visible, non-head) of gm(squared distance
-    to the nearest scan point); ``scan_index`` is a k-d tree over the fixed scan (world frame)."""
-    if len(vertices) == 0:
+    to the nearest scan point (N, 3), fixed); ``sq`` as in ``s2m``."""
+    if len(vertices) == 0 or len(scan_world) == 0:
         return vertices.sum() * 0.0
-    d2, _ = index_sq(vertices, scan_index)
-    return gm(d2, sigma).mean()
+    return gm(sq(vertices, scan_world), sigma).mean()
 
 
 def pose_prior_term(body_pose: torch.Tensor, limits: torch.Tensor, limit_weight: float = 100.0) -> torch.Tensor:
@@ -136,19 +127,19 @@ def free_zone(points: torch.Tensor, fz, sigma: float = 0.5) -> torch.Tensor:
     return gm(d * d, sigma).mean()
 
 
-def tsv_two_sided(points: torch.Tensor, tsv_world: torch.Tensor, tsv_index: NearestIndex,
-                  sigma: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
+def tsv_two_sided(points: torch.Tensor, tsv_world: torch.Tensor, sigma: float = 0.1,
+                  sq_sv2m=exact_sq, sq_m2sv=exact_sq) -> tuple[torch.Tensor, torch.Tensor]:
     """Truncated-shadow-volume matching, m^2: (sv2m, m2sv).
 
-    points: (P, 3) body internal points (moving). tsv_world: (K, 3) fixed TSV points, with its
-    k-d tree ``tsv_index``. sv2m = mean over TSV points of gm(squared distance to the nearest
-    body point); m2sv = mean over body points of gm(squared distance to the nearest TSV point).
+    points: (P, 3) body internal points (moving). tsv_world: (K, 3) fixed TSV points.
+    sv2m = mean over TSV points of gm(squared distance to the nearest body point); m2sv = mean
+    over body points of gm(squared distance to the nearest TSV point). ``sq_*`` as in ``s2m``.
     """
     if len(tsv_world) == 0 or len(points) == 0:
         z = points.sum() * 0.0
         return z, z
-    sv = gm(nearest_sq(tsv_world, points), sigma).mean()
-    ms = gm(index_sq(points, tsv_index)[0], sigma).mean()
+    sv = gm(sq_sv2m(tsv_world, points), sigma).mean()
+    ms = gm(sq_m2sv(points, tsv_world), sigma).mean()
     return sv, ms
 
 

@@ -31,6 +31,7 @@ import torch
 
 from ..errors import InputFileError, ParameterError
 from ..paths import asset_path
+from ..threads import torch_threads
 from .network import FZNet, FZNetConfig
 
 FORMAT = "fznet"
@@ -243,19 +244,7 @@ class FZNetPredictor:
         return (s[rng.integers(0, len(s), self.config.body_points)] - c).astype(np.float32)
 
     def _threads(self):
-        class _T:
-            def __init__(s, n):
-                s.n, s.old = n, None
-
-            def __enter__(s):
-                if s.n:
-                    s.old = torch.get_num_threads()
-                    torch.set_num_threads(int(s.n))
-
-            def __exit__(s, *a):
-                if s.old:
-                    torch.set_num_threads(s.old)
-        return _T(self.threads)
+        return torch_threads(self.threads)
 
     @torch.no_grad()
     def encode_scene(self, scene_local: np.ndarray) -> torch.Tensor:
@@ -323,18 +312,13 @@ class FZNetPredictor:
 
 def zone_field(mask: np.ndarray, grid_min, grid_max):
     """The unsigned distance (metres) from every node to the nearest free node, as a
-    ``DenseGrid`` on the same grid -- the same numbers as ``core.geometry.nearest.distance_field``
-    on the free nodes, via an exact Euclidean distance transform. None when the mask is empty."""
-    from scipy.ndimage import distance_transform_edt
-
-    from ..geometry.grid import DenseGrid
+    ``DenseGrid`` on the same grid (``core.geometry.nearest.mask_distance_field``: the same
+    numbers as ``distance_field`` on the free nodes). None when the mask is empty."""
+    from ..geometry.nearest import mask_distance_field
 
     if not mask.any():
         return None
-    lo, hi = np.asarray(grid_min, np.float64), np.asarray(grid_max, np.float64)
-    spacing = (hi - lo) / (np.array(mask.shape) - 1)
-    d = distance_transform_edt(~mask, sampling=spacing)
-    return DenseGrid(d.astype(np.float32), lo, hi)
+    return mask_distance_field(mask, grid_min, grid_max)
 
 
 __all__ = ["FZNetPredictor", "GridPrediction", "load_fznet", "save_fznet", "zone_field", "default_weights_path",

@@ -110,3 +110,24 @@ def distance_field(points, grid_min, grid_max, dim: int,
     if truncate is not None:
         d = np.minimum(d, ub)
     return DenseGrid(d.reshape(dim, dim, dim).astype(np.float32), grid_min, grid_max)
+
+
+def mask_distance_field(mask: np.ndarray, grid_min, grid_max) -> DenseGrid:
+    """Euclidean distance from every node of a grid to the nearest node where ``mask`` is True,
+    metres (0 on the mask): the exact ``distance_field`` of the mask's node positions, computed
+    by a distance transform in O(nodes) instead of a k-d query per node (64^3: ~0.03 s vs ~0.5 s).
+
+    mask: (D, D, D) bool, indexed [x, y, z] as ``grid_points``; at least one True.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    m = np.asarray(mask, bool)
+    if m.ndim != 3 or len(set(m.shape)) != 1:
+        raise ParameterError(f"mask_distance_field needs a (D, D, D) mask, got {m.shape}")
+    if not m.any():
+        raise ParameterError("mask_distance_field: the mask is empty")
+    lo = np.asarray(grid_min, np.float64).reshape(3)
+    hi = np.asarray(grid_max, np.float64).reshape(3)
+    spacing = (hi - lo) / (m.shape[0] - 1)
+    d = distance_transform_edt(~m, sampling=spacing)
+    return DenseGrid(d.astype(np.float32), lo, hi)
