@@ -76,6 +76,19 @@ def object_mode_poll(context) -> bool:
     return context.scene is not None and context.mode == "OBJECT"
 
 
+def frame_target(context, override: str = ""):
+    """``(props, dataset, recording, frame name)``: what an operator that works on one frame
+    (Fit Body, Compare Methods, Compute Regions, Render Figure) works on, from the scene
+    settings; the frame as ``current_frame_name`` picks it. Raises the engine's ``FZError``."""
+    from .properties import scene_props
+
+    props = scene_props(context)
+    ds = open_dataset(props.data_root)
+    rec = require_recording(props)
+    ds.recording_dir(rec)
+    return props, ds, rec, current_frame_name(ds, rec, context.scene, override)
+
+
 def current_frame_name(ds, recording: str, scene, override: str = "") -> str:
     """The recording frame an operator works on: ``override`` (a frame name or an index of
     the sorted frame list) when given, else the one shown at the scene's current frame (Blender

@@ -45,6 +45,11 @@ class FZ_PT_main(_FZPanel, bpy.types.Panel):
             layout.label(text=f"{body}, {prefs.device.upper()}, {prefs.quality}", icon="PREFERENCES")
 
 
+def _has_data(props) -> bool:
+    """The data root and the recording are set (the operators that read the recording can run)."""
+    return props is not None and bool(props.data_root.strip()) and bool(props.recording.strip())
+
+
 class FZ_PT_import(_FZPanel, bpy.types.Panel):
     bl_idname = "FZ_PT_import"
     bl_label = "Import"
@@ -52,8 +57,7 @@ class FZ_PT_import(_FZPanel, bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        props = scene_props(context)
-        has_data = props is not None and bool(props.data_root.strip()) and bool(props.recording.strip())
+        has_data = _has_data(scene_props(context))
         col = layout.column(align=True)
         row = col.row(align=True)
         row.enabled = has_data
@@ -63,10 +67,6 @@ class FZ_PT_import(_FZPanel, bpy.types.Panel):
         row = col.row(align=True)
         row.enabled = has_data
         row.operator("fz.import_frame", text="Import Frame", icon="POINTCLOUD_DATA")
-
-
-def _has_data(props) -> bool:
-    return props is not None and bool(props.data_root.strip()) and bool(props.recording.strip())
 
 
 def _job_status(layout) -> bool:

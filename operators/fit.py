@@ -11,7 +11,8 @@ result is built on the main thread, in one ``convert.Builder`` (nothing is left 
   its method's colour, overlaid (or side by side: the panel's offset, along the camera's x
   axis), in a collection ``FZ compare <recording> frame <n>`` (n: the Blender frame).
 
-The method comes from the scene settings; the body model and the quality preset from the
+The method comes from the scene settings; the body model, the quality preset and the optional
+external engine (a Python interpreter the fit then runs in, as a child process) from the
 preferences; the scene's "config overrides" (advanced) are applied to every method. With a
 results root set, every fit is also written in PROX's layout under ``<root>/<method>``.
 """
@@ -24,7 +25,7 @@ import numpy as np
 from bpy.props import BoolProperty, StringProperty
 
 from ..fz_blender_addon import common, convert, rig_builder
-from ..fz_blender_addon.preferences import body_model_request, get_preferences
+from ..fz_blender_addon.preferences import body_model_request, external_python, get_preferences
 from ..fz_blender_addon.properties import scene_props
 from .job_operator import JobOperator
 
@@ -48,7 +49,8 @@ def fit_request(context, names=None, frames=None, methods=None, output: str = ""
         recording=props.recording.strip(), frames=frames, names=names, methods=methods,
         overrides=tuple(tasks.parse_overrides(props.overrides)), quality=prefs.quality if prefs else "balanced",
         body_model=model, body_model_kwargs=kwargs, out_root=os.path.abspath(root) if root else None,
-        out_dirs=out_dirs, resume=bool(resume), overwrite=(not resume) if overwrite is None else bool(overwrite))
+        out_dirs=out_dirs, resume=bool(resume), overwrite=(not resume) if overwrite is None else bool(overwrite),
+        external_python=external_python(prefs))
 
 
 def _fmt(v, spec, unit=""):
@@ -115,10 +117,6 @@ class _FitOperator(JobOperator):
     warm_start: BoolProperty(default=True, options={"HIDDEN", "SKIP_SAVE"},
                              description="Start each frame from the previous frame's fit")
 
-    @classmethod
-    def poll(cls, context):
-        return cls.job_poll(context)
-
     def _fit_work(self, context, names=None, frames=None, methods=None):
         from ..fz_blender_addon import tasks
 
@@ -126,6 +124,16 @@ class _FitOperator(JobOperator):
                           resume=self.resume, overwrite=True if self.overwrite else None)
         req.warm_start = bool(self.warm_start)
         return tasks.fit_work(req)
+
+    def _finish_one_method(self, context, batch, what: str, cancelled: str, frame_range: bool):
+        """Fit Body / Fit Sequence: the method's bodies into ``FZ <method> <recording>``."""
+        if batch.fitted == 0:
+            self.report({"WARNING"}, f"{what}: {cancelled}")
+            return {"CANCELLED"}
+        method = next(iter(batch.methods))
+        bodies = build_fits(self, context, batch, f"FZ {method} {batch.recording}", frame_range=frame_range)
+        self._report_done(batch, bodies, what)
+        return {"FINISHED"}
 
     def _report_done(self, batch, bodies, what: str):
         if batch.cancelled:
@@ -146,22 +154,12 @@ class FZ_OT_fit_body(_FitOperator, bpy.types.Operator):
                           description="Frame to fit (a name or an index); empty: the one at the current frame")
 
     def make_job(self, context):
-        props = scene_props(context)
-        ds = common.open_dataset(props.data_root)
-        rec = common.require_recording(props)
-        ds.recording_dir(rec)
-        name = common.current_frame_name(ds, rec, context.scene, self.frame)
+        props, _ds, rec, name = common.frame_target(context, self.frame)
         self._frame_name = name
         return f"Fit {props.method} {rec} {name}", self._fit_work(context, names=[name])
 
     def finish(self, context, batch):
-        if batch.fitted == 0:
-            self.report({"WARNING"}, "Fit Body: cancelled")
-            return {"CANCELLED"}
-        method = next(iter(batch.methods))
-        bodies = build_fits(self, context, batch, f"FZ {method} {batch.recording}", frame_range=False)
-        self._report_done(batch, bodies, "Fit Body")
-        return {"FINISHED"}
+        return self._finish_one_method(context, batch, "Fit Body", "cancelled", frame_range=False)
 
 
 class FZ_OT_fit_sequence(_FitOperator, bpy.types.Operator):
@@ -182,13 +180,8 @@ class FZ_OT_fit_sequence(_FitOperator, bpy.types.Operator):
         return f"Fit {props.method} {rec} ({len(names)} frames)", self._fit_work(context, names=names)
 
     def finish(self, context, batch):
-        if batch.fitted == 0:
-            self.report({"WARNING"}, "Fit Sequence: cancelled before the first frame was fitted")
-            return {"CANCELLED"}
-        method = next(iter(batch.methods))
-        bodies = build_fits(self, context, batch, f"FZ {method} {batch.recording}")
-        self._report_done(batch, bodies, "Fit Sequence")
-        return {"FINISHED"}
+        return self._finish_one_method(context, batch, "Fit Sequence", "cancelled before the first frame was fitted",
+                                       frame_range=True)
 
 
 class FZ_OT_compare_methods(_FitOperator, bpy.types.Operator):
@@ -204,11 +197,7 @@ class FZ_OT_compare_methods(_FitOperator, bpy.types.Operator):
     def make_job(self, context):
         from ..fz_blender_addon.tasks import THREE_METHODS
 
-        props = scene_props(context)
-        ds = common.open_dataset(props.data_root)
-        rec = common.require_recording(props)
-        ds.recording_dir(rec)
-        name = common.current_frame_name(ds, rec, context.scene, self.frame)
+        _props, _ds, rec, name = common.frame_target(context, self.frame)
         self._frame_name = name
         return f"Compare methods on {rec} {name}", self._fit_work(context, names=[name], methods=THREE_METHODS)
 

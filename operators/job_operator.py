@@ -28,7 +28,7 @@ TIMER_S = 0.1
 
 class JobOperator:
     """Mixin. Subclasses define ``make_job(context)`` or ``make_steps(context)``, and
-    ``finish(context, result) -> set``."""
+    ``finish(context, result) -> set``; its ``poll`` greys them out while a job runs."""
 
     def make_job(self, context):  # pragma: no cover - overridden
         raise NotImplementedError
@@ -42,6 +42,10 @@ class JobOperator:
     @classmethod
     def job_poll(cls, context) -> bool:
         return common.object_mode_poll(context) and not jobs.busy()
+
+    @classmethod
+    def poll(cls, context):  # greyed out while a job runs, or outside Object mode
+        return cls.job_poll(context)
 
     def invoke(self, context, event):
         return self._launch(context, modal=not bpy.app.background and context.window is not None)

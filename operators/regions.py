@@ -43,20 +43,12 @@ class FZ_OT_compute_regions(JobOperator, bpy.types.Operator):
     frame: StringProperty(name="Frame", default="", options={"SKIP_SAVE"},
                           description="Frame (a name or an index); empty: the one at the current frame")
 
-    @classmethod
-    def poll(cls, context):
-        return cls.job_poll(context)
-
     def make_job(self, context):
         import os
 
         from ..fz_blender_addon import tasks
 
-        props = scene_props(context)
-        ds = common.open_dataset(props.data_root)
-        rec = common.require_recording(props)
-        ds.recording_dir(rec)
-        name = common.current_frame_name(ds, rec, context.scene, self.frame)
+        props, ds, rec, name = common.frame_target(context, self.frame)
         params, around = None, None
         body = rig_builder.body_of(context.active_object)
         if body is not None and body.get("fz_recording") == rec:

@@ -16,7 +16,6 @@ import bpy
 from bpy.props import IntProperty, StringProperty
 
 from ..fz_blender_addon import common, rig_builder
-from ..fz_blender_addon.properties import scene_props
 from .job_operator import JobOperator
 
 IMAGE_NAME = "FZ figure"
@@ -66,19 +65,11 @@ class FZ_OT_render_figure(JobOperator, bpy.types.Operator):
                             description="Width of each rendered cell in pixels (height from the camera's aspect)")
     samples: IntProperty(name="Samples", default=16, min=1, max=4096, description="Cycles samples per render")
 
-    @classmethod
-    def poll(cls, context):
-        return cls.job_poll(context)
-
     def make_steps(self, context):
         from ..core.errors import FZError
         from ..fz_blender_addon import figure
 
-        props = scene_props(context)
-        ds = common.open_dataset(props.data_root)
-        rec = common.require_recording(props)
-        ds.recording_dir(rec)
-        name = common.current_frame_name(ds, rec, context.scene, self.frame)
+        props, ds, rec, name = common.frame_target(context, self.frame)
         number = rig_builder.blender_frame(ds.frames(rec).index(name))
         bodies = figure_bodies(context.scene, rec, number, context.active_object)
         if not bodies:

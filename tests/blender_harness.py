@@ -173,6 +173,20 @@ def run_harness(work_dir, timeout: float = 150.0) -> dict:
     return _run_child(["--child", str(data), str(work)], work, work / "facts.json", timeout)
 
 
+def checked(result: dict) -> dict:
+    """A child's result (``run_harness``, ``run_fit_harness``), once it exited 0 and wrote its facts."""
+    assert result["returncode"] == 0, f"child exited {result['returncode']}:\n{result['stderr']}"
+    assert result["facts"] is not None, result["stderr"]
+    return result
+
+
+def facts_of(result: dict) -> dict:
+    """The facts of a checked child result, once no check raised (every traceback shown)."""
+    f = result["facts"]
+    assert f["errors"] == {}, "\n".join(f"--- {k}\n{v}" for k, v in f["errors"].items())
+    return f
+
+
 def _run_child(args: list[str], work: Path, out: Path, timeout: float) -> dict:
     """Run this file with ``args`` + ``out`` in a child process; collect the JSON it writes."""
     if out.exists():
@@ -192,62 +206,26 @@ def _run_child(args: list[str], work: Path, out: Path, timeout: float) -> dict:
 
 
 # -- the child: everything below runs with bpy ------------------------------------------------
-class _FakeLayout:
-    """Stands in for ``UILayout`` to run a panel's ``draw`` headless; records props and operators."""
+def load_module(path, name: str | None = None):
+    """Import a Python file by path (a tool, ``batch_fit.py``, a module of the extension alone)."""
+    import importlib.util
 
-    def __init__(self, log):
-        self._log = log
-
-    def _sub(self, *args, **kwargs):
-        return _FakeLayout(self._log)
-
-    row = column = box = split = grid_flow = column_flow = _sub
-
-    def prop(self, data, prop, **kwargs):
-        self._log.append(["prop", prop, hasattr(data, prop)])
-
-    def operator(self, idname, **kwargs):
-        props = _FakeOperatorProps()
-        self._log.append(["operator", idname, props.assigned])
-        return props
-
-    def label(self, **kwargs):
-        self._log.append(["label", kwargs.get("text", "")])
-
-    def separator(self, **kwargs):
-        pass
-
-    def __getattr__(self, name):  # prop_search, menu, popover, template_*...: record, draw nothing
-        def other(*args, **kwargs):
-            self._log.append(["other", name])
-            return _FakeLayout(self._log)
-        return other
+    path = Path(path)
+    spec = importlib.util.spec_from_file_location(name or path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
-class _FakeOperatorProps:
-    def __init__(self):
-        object.__setattr__(self, "assigned", [])
-
-    def __setattr__(self, name, value):
-        self.assigned.append(name)
+def panel_recorder():
+    """``tools/render_panel.py``: its ``RecordingLayout`` stands in for ``UILayout`` to run the
+    panels' ``draw()`` headless (``record_panels``, ``panel_items``)."""
+    return load_module(ROOT / "tools" / "render_panel.py", "fz_render_panel")
 
 
-def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one long, linear script
-    os.environ["BLENDER_USER_RESOURCES"] = str(work / "blender_user")  # before bpy is imported
-    facts: dict = {"errors": {}, "timings": {}}
-    t_start = time.monotonic()
-
-    def save():
-        facts["timings"]["total"] = time.monotonic() - t_start
-        out.write_text(json.dumps(facts, indent=1, default=str))
-
-    import bpy  # noqa: I001 - bpy first: it puts Blender's own modules (addon_utils) on the path
-    import addon_utils
-    from mathutils import Vector
-    from bpy_extras.object_utils import world_to_camera_view
-
-    facts["timings"]["import_bpy"] = time.monotonic() - t_start
-    facts["blender"] = bpy.app.version_string
+def register_from_source(bpy, work: Path) -> None:
+    """Make ``work/repo`` a user extension repository named ``REPO_NAME`` whose ``EXTENSION_ID``
+    folder is a link to this source folder; ``addon_utils.enable(MODULE)`` then registers it."""
     repo = work / "repo"
     repo.mkdir(parents=True, exist_ok=True)
     link = repo / EXTENSION_ID
@@ -256,8 +234,44 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
     bpy.context.preferences.extensions.repos.new(name=REPO_NAME, module=REPO_NAME, custom_directory=str(repo),
                                                  source="USER")
 
+
+def disable_extension(addon_utils, facts: dict, module: str = MODULE) -> None:
+    """Unregister the extension at the end of a child: a failure goes to ``facts['errors']``,
+    the time it took to ``facts['timings']`` (when the child keeps timings)."""
+    t0 = time.monotonic()
+    try:
+        addon_utils.disable(module, default_set=True)
+    except Exception:
+        facts["errors"]["disable"] = traceback.format_exc()
+    if "timings" in facts:
+        facts["timings"]["disable"] = time.monotonic() - t0
+
+
+def operator_rna(bpy, idname: str):
+    """The RNA type of operator ``idname`` (``group.name``), or None when it is not registered."""
+    group, name = idname.split(".")
+    try:
+        return getattr(getattr(bpy.ops, group), name).get_rna_type()
+    except (KeyError, AttributeError):
+        return None
+
+
+def call_operator(op, **kwargs) -> dict:
+    """Run an operator; {'result', 'error'}: bpy raises RuntimeError with the ERROR reports."""
+    try:
+        return {"result": sorted(op(**kwargs)), "error": None}
+    except RuntimeError as e:
+        return {"result": None, "error": str(e)}
+
+
+def fact_recorder(facts: dict, out: Path, t_start: float):
+    """``(save, step)`` for a child: ``save()`` writes ``facts`` to ``out``; ``@step(name)`` runs a
+    check at once and stores what it returns (or its traceback, under ``facts['errors']``)."""
+    def save():
+        facts["timings"]["total"] = time.monotonic() - t_start
+        out.write_text(json.dumps(facts, indent=1, default=str))
+
     def step(name):
-        """Decorator: run a check now, store its facts (or its traceback) under ``name``."""
         def wrap(fn):
             t0 = time.monotonic()
             try:
@@ -268,7 +282,47 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
             save()
             return fn
         return wrap
+    return save, step
 
+
+# Failure injection: ``patch_attr(owner, attr, replacement)`` returns ``apply()``, which swaps
+# ``owner.attr`` for ``replacement(original)`` and returns the undo.
+def patch_attr(owner, attr, replacement):
+    def apply():
+        original = getattr(owner, attr)
+        setattr(owner, attr, replacement(original))
+        return lambda: setattr(owner, attr, original)
+    return apply
+
+
+def raising(original):
+    def f(*a, **k):
+        raise RuntimeError("injected failure")
+    return f
+
+
+def failing_commit(original):
+    """Wraps a ``convert.Builder`` step so that the builder fails when it commits."""
+    def f(b, *a, **k):
+        original(b, *a, **k)
+        b.defer(lambda: (_ for _ in ()).throw(RuntimeError("injected failure at commit")), lambda: None)
+    return f
+
+
+def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one long, linear script
+    os.environ["BLENDER_USER_RESOURCES"] = str(work / "blender_user")  # before bpy is imported
+    facts: dict = {"errors": {}, "timings": {}}
+    t_start = time.monotonic()
+    save, step = fact_recorder(facts, out, t_start)
+
+    import bpy  # noqa: I001 - bpy first: it puts Blender's own modules (addon_utils) on the path
+    import addon_utils
+    from mathutils import Vector
+    from bpy_extras.object_utils import world_to_camera_view
+
+    facts["timings"]["import_bpy"] = time.monotonic() - t_start
+    facts["blender"] = bpy.app.version_string
+    register_from_source(bpy, work)
     scene = bpy.context.scene
 
     def counts():
@@ -280,12 +334,7 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
                 "resolution": [scene.render.resolution_x, scene.render.resolution_y],
                 "pixel_aspect": [scene.render.pixel_aspect_x, scene.render.pixel_aspect_y]}
 
-    def call(op, **kwargs):
-        """Run an operator; {'result', 'error'}: bpy raises RuntimeError with the ERROR reports."""
-        try:
-            return {"result": sorted(op(**kwargs)), "error": None}
-        except RuntimeError as e:
-            return {"result": None, "error": str(e)}
+    call = call_operator
 
     def settings(root=str(data_root), rec=REC, frames="0", method="ours"):
         p = scene.fz_fit
@@ -306,19 +355,11 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
         def _():
             prefs = bpy.context.preferences.addons[MODULE].preferences
             main = getattr(bpy.types, "FZ_PT_main", None)
-            log = []
-            for panel in ("FZ_PT_main", "FZ_PT_import"):
-                getattr(bpy.types, panel).draw(type("P", (), {"layout": _FakeLayout(log)})(), bpy.context)
-            ops = {}
-            for kind, idname, *rest in log:
-                if kind != "operator":
-                    continue
-                group, name = idname.split(".")
-                try:
-                    rna = getattr(getattr(bpy.ops, group), name).get_rna_type()
-                    ops[idname] = {"exists": True, "props_ok": all(a in rna.properties for a in rest[0])}
-                except (KeyError, AttributeError):
-                    ops[idname] = {"exists": False, "props_ok": False}
+            rec = panel_recorder()
+            drawn = rec.record_panels(bpy, [bpy.types.FZ_PT_main, bpy.types.FZ_PT_import])
+            props = rec.panel_items(drawn, "prop")
+            ops = {o["idname"]: {"exists": o["exists"], "props_ok": o["exists"] and not o.get("bad_props")}
+                   for o in rec.panel_items(drawn, "operator")}
             from importlib import import_module
             paths = import_module(f"{MODULE}.core.paths")
             props_mod = import_module(f"{MODULE}.fz_blender_addon.properties")
@@ -339,8 +380,9 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
                 "method_enum": sorted(i.identifier for i in scene.fz_fit.bl_rna.properties["method"].enum_items),
                 "operators": {n: hasattr(bpy.types, n) for n in ("FZ_OT_import_scene", "FZ_OT_import_frame")},
                 "panel": {"space": main.bl_space_type, "region": main.bl_region_type, "category": main.bl_category},
-                "panel_props": [e[1] for e in log if e[0] == "prop" and e[2]],
-                "panel_bad_props": [e[1] for e in log if e[0] == "prop" and not e[2]],
+                "panel_props": [e["prop"] for e in props if e["exists"]],
+                "panel_bad_props": [e["prop"] for e in props if not e["exists"]] + [
+                    f"{p['idname']}: {p['error']}" for p in drawn if p["error"]],
                 "panel_operators": ops,
                 "cache_dir": str(paths._cache_dir[0]) if paths._cache_dir[0] else None,
                 "fz_cache_env": os.environ.get("FZ_CACHE_DIR"),
@@ -395,18 +437,6 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
         settings()
         failing("missing_ply_file", bpy.ops.fz.import_scene, filepath=str(data_root / "scenes" / "Nope.ply"))
 
-        def patch_attr(owner, attr, replacement):
-            def apply():
-                original = getattr(owner, attr)
-                setattr(owner, attr, replacement(original))
-                return lambda: setattr(owner, attr, original)
-            return apply
-
-        def raising(original):
-            def f(*a, **k):
-                raise RuntimeError("injected failure")
-            return f
-
         def raising_second(original):
             calls = []
 
@@ -415,12 +445,6 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
                 if len(calls) == 2:
                     raise RuntimeError("injected failure")
                 return original(*a, **k)
-            return f
-
-        def failing_commit(original):
-            def f(b, *a, **k):
-                original(b, *a, **k)
-                b.defer(lambda: (_ for _ in ()).throw(RuntimeError("injected failure at commit")), lambda: None)
             return f
 
         if convert is not None:
@@ -642,20 +666,10 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
     except Exception:
         facts["errors"]["child"] = traceback.format_exc()
     finally:
-        t0 = time.monotonic()
-        try:
-            addon_utils.disable(MODULE, default_set=True)
-        except Exception:
-            facts["errors"]["disable"] = traceback.format_exc()
-        facts["timings"]["disable"] = time.monotonic() - t0
+        disable_extension(addon_utils, facts)
         still = [n for n in dir(bpy.types) if n.startswith(("FZ_OT_", "FZ_PT_", "FZ_Scene", "FZ_Addon"))]
-        try:
-            bpy.ops.fz.import_scene.get_rna_type()
-            op_gone = False
-        except (KeyError, AttributeError):
-            op_gone = True
         facts["unregistered"] = {
-            "classes_left": still, "operator_gone": op_gone,
+            "classes_left": still, "operator_gone": operator_rna(bpy, "fz.import_scene") is None,
             "scene_pointer_left": hasattr(bpy.types.Scene, "fz_fit"),
             "addon_left": MODULE in bpy.context.preferences.addons,
         }
@@ -684,10 +698,7 @@ def _child_zip(zip_path: Path, data_root: Path, work: Path, out: Path) -> None:
     except Exception:
         facts["errors"]["child"] = traceback.format_exc()
     finally:
-        try:
-            addon_utils.disable(module, default_set=True)
-        except Exception:
-            facts["errors"]["disable"] = traceback.format_exc()
+        disable_extension(addon_utils, facts, module)
         facts["classes_left"] = [n for n in dir(bpy.types) if n.startswith(("FZ_OT_", "FZ_PT_"))]
         out.write_text(json.dumps(facts, indent=1, default=str))
 
@@ -784,38 +795,16 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
     data_root, REC_F, FR = Path(fixture["root"]), fixture["recording"], fixture["frames"]
     facts: dict = {"errors": {}, "timings": {}, "failures": {}}
     t_start = time.monotonic()
-
-    def save():
-        facts["timings"]["total"] = time.monotonic() - t_start
-        out.write_text(json.dumps(facts, indent=1, default=str))
+    save, step = fact_recorder(facts, out, t_start)
 
     import bpy  # noqa: I001
     import addon_utils
     from importlib import import_module
-    from types import SimpleNamespace
 
     facts["timings"]["import_bpy"] = time.monotonic() - t_start
 
-    repo = work / "repo"
-    repo.mkdir(parents=True, exist_ok=True)
-    link = repo / EXTENSION_ID
-    if not link.exists():
-        link.symlink_to(ROOT, target_is_directory=True)
-    bpy.context.preferences.extensions.repos.new(name=REPO_NAME, module=REPO_NAME, custom_directory=str(repo),
-                                                 source="USER")
+    register_from_source(bpy, work)
     scene = bpy.context.scene
-
-    def step(name):
-        def wrap(fn):
-            t0 = time.monotonic()
-            try:
-                facts[name] = fn()
-            except Exception:
-                facts["errors"][name] = traceback.format_exc()
-            facts["timings"][name] = time.monotonic() - t0
-            save()
-            return fn
-        return wrap
 
     def counts():
         d = bpy.data
@@ -830,11 +819,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
                 "world": scene.world.name if scene.world else None, "film_transparent": scene.render.film_transparent,
                 "view_transform": scene.view_settings.view_transform}
 
-    def call(op, **kwargs):
-        try:
-            return {"result": sorted(op(**kwargs)), "error": None}
-        except RuntimeError as e:
-            return {"result": None, "error": str(e)}
+    call = call_operator
 
     def settings(root=str(data_root), rec=REC_F, frames="0:2", method="ours", overrides=None, results=""):
         p = scene.fz_fit
@@ -938,15 +923,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
         def _():
             ops = ("fz.fit_body", "fz.fit_sequence", "fz.compare_methods", "fz.compute_regions",
                    "fz.render_figure", "fz.export_result")
-            exists = {}
-            for idname in ops:
-                group, name = idname.split(".")
-                try:
-                    getattr(getattr(bpy.ops, group), name).get_rna_type()
-                    exists[idname] = True
-                except (KeyError, AttributeError):
-                    exists[idname] = False
-            return {"operators": exists,
+            return {"operators": {idname: operator_rna(bpy, idname) is not None for idname in ops},
                     "panels": {n: hasattr(bpy.types, n) for n in ("FZ_PT_fit", "FZ_PT_analyse", "FZ_PT_body",
                                                                   "FZ_PT_advanced")},
                     "scene_props": sorted(k for k in ("results_root", "overrides", "compare_offset", "show_free_zone",
@@ -1021,34 +998,23 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             body = bpy.data.objects.get(f"ours {REC_F}")
             f = body_facts(body)
             # the panel follows the active object: body, its rig, then something else
-            log = []
+            recorder = panel_recorder()
             bpy.context.view_layer.objects.active = body
             polls = {"body": bpy.types.FZ_PT_body.poll(bpy.context)}
-            bpy.types.FZ_PT_body.draw(SimpleNamespace(layout=_FakeLayout(log)), bpy.context)
+            body_panel = recorder.record_panels(bpy, [bpy.types.FZ_PT_body])
             bpy.context.view_layer.objects.active = body.parent
             polls["rig"] = bpy.types.FZ_PT_body.poll(bpy.context)
             bpy.context.view_layer.objects.active = bpy.data.objects.get(fixture.get("scene", "")) or \
                 next(o for o in scene.objects if o.get("fz_kind") == "scene")
             polls["room"] = bpy.types.FZ_PT_body.poll(bpy.context)
-            panels = {}
-            for pname in ("FZ_PT_fit", "FZ_PT_analyse", "FZ_PT_advanced"):
-                plog = []
-                getattr(bpy.types, pname).draw(SimpleNamespace(layout=_FakeLayout(plog)), bpy.context)
-                panels[pname] = plog
-            ops_ok = {}
-            for entries in [log, *panels.values()]:
-                for e in entries:
-                    if e[0] == "operator":
-                        group, name = e[1].split(".")
-                        try:
-                            getattr(getattr(bpy.ops, group), name).get_rna_type()
-                            ops_ok[e[1]] = True
-                        except (KeyError, AttributeError):
-                            ops_ok[e[1]] = False
-            bad_props = [e[1] for entries in [log, *panels.values()] for e in entries if e[0] == "prop" and not e[2]]
+            drawn = body_panel + recorder.record_panels(
+                bpy, [getattr(bpy.types, n) for n in ("FZ_PT_fit", "FZ_PT_analyse", "FZ_PT_advanced")])
+            ops_ok = {o["idname"]: o["exists"] for o in recorder.panel_items(drawn, "operator")}
+            bad_props = [e["prop"] for e in recorder.panel_items(drawn, "prop") if not e["exists"]] + [
+                f"{d['idname']}: {d['error']}" for d in drawn if d["error"]]
             return {"call": res, "seconds": seconds, "before": before, "after": counts(), "body": f,
-                    "panel_labels": [e[1] for e in log if e[0] == "label"], "panel_polls": polls,
-                    "panel_operators": ops_ok, "panel_bad_props": bad_props}
+                    "panel_labels": [e["text"] for e in recorder.panel_items(body_panel, "label")],
+                    "panel_polls": polls, "panel_operators": ops_ok, "panel_bad_props": bad_props}
 
         @step("fit_body")
         def _():
@@ -1203,25 +1169,6 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             batch = captured.get(("ours",))
             real = tasks.fit_work
             tasks.fit_work = lambda req: (lambda progress, should_stop: batch)
-
-            def patch_attr(owner, attr, replacement):
-                def apply():
-                    original = getattr(owner, attr)
-                    setattr(owner, attr, replacement(original))
-                    return lambda: setattr(owner, attr, original)
-                return apply
-
-            def raising(original):
-                def f(*a, **k):
-                    raise RuntimeError("injected failure")
-                return f
-
-            def failing_commit(original):
-                def f(b, *a, **k):
-                    original(b, *a, **k)
-                    b.defer(lambda: (_ for _ in ()).throw(RuntimeError("injected failure at commit")), lambda: None)
-                return f
-
             try:
                 scene.frame_start, scene.frame_end = 5, 60
                 failing("inject_properties", bpy.ops.fz.fit_sequence,
@@ -1312,12 +1259,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
     except Exception:
         facts["errors"]["child"] = traceback.format_exc()
     finally:
-        t0 = time.monotonic()
-        try:
-            addon_utils.disable(MODULE, default_set=True)
-        except Exception:
-            facts["errors"]["disable"] = traceback.format_exc()
-        facts["timings"]["disable"] = time.monotonic() - t0
+        disable_extension(addon_utils, facts)
         facts["unregistered"] = {
             "classes_left": [n for n in dir(bpy.types) if n.startswith(("FZ_OT_", "FZ_PT_", "FZ_Scene", "FZ_Addon"))],
             "scene_pointer_left": hasattr(bpy.types.Scene, "fz_fit"),

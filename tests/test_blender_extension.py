@@ -30,17 +30,12 @@ DATA_KINDS = ("objects", "meshes", "cameras", "images", "materials", "collection
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    result = H.run_harness(tmp_path_factory.mktemp("blender"), timeout=150)
-    assert result["returncode"] == 0, f"child exited {result['returncode']}:\n{result['stderr']}"
-    assert result["facts"] is not None, result["stderr"]
-    return result
+    return H.checked(H.run_harness(tmp_path_factory.mktemp("blender"), timeout=150))
 
 
 @pytest.fixture(scope="module")
 def facts(run):
-    f = run["facts"]
-    assert f["errors"] == {}, "\n".join(f"--- {k}\n{v}" for k, v in f["errors"].items())
-    return f
+    return H.facts_of(run)
 
 
 def _added(step: dict) -> dict:
@@ -223,10 +218,7 @@ def test_blender_tests_are_quick(run):
 
 # -- the extension zip ------------------------------------------------------------------------------
 def _build_module():
-    spec = importlib.util.spec_from_file_location("build_extension", ROOT / "tools" / "build_extension.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return H.load_module(ROOT / "tools" / "build_extension.py", "build_extension")
 
 
 @pytest.fixture(scope="module")

@@ -38,17 +38,12 @@ def fixture(tmp_path_factory, anny_model):
 
 @pytest.fixture(scope="module")
 def run(fixture, tmp_path_factory):
-    result = H.run_fit_harness(tmp_path_factory.mktemp("blender_fit"), fixture, timeout=400)
-    assert result["returncode"] == 0, f"child exited {result['returncode']}:\n{result['stderr']}"
-    assert result["facts"] is not None, result["stderr"]
-    return result
+    return H.checked(H.run_fit_harness(tmp_path_factory.mktemp("blender_fit"), fixture, timeout=400))
 
 
 @pytest.fixture(scope="module")
 def facts(run):
-    f = run["facts"]
-    assert f["errors"] == {}, "\n".join(f"--- {k}\n{v}" for k, v in f["errors"].items())
-    return f
+    return H.facts_of(run)
 
 
 def _added(step: dict) -> dict:
@@ -304,10 +299,7 @@ def test_blender_fit_tests_are_quick(run):
 
 # -- batch_fit.py -----------------------------------------------------------------------------------------------------
 def _batch_module():
-    spec = importlib.util.spec_from_file_location("batch_fit", ROOT / "batch_fit.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return H.load_module(ROOT / "batch_fit.py", "batch_fit")
 
 
 def test_batch_shard_selection():
@@ -420,10 +412,7 @@ def test_side_view_camera_looks_at_the_target():
 
 
 def _jobs_module():
-    spec = importlib.util.spec_from_file_location("fz_jobs", ROOT / "fz_blender_addon" / "jobs.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return H.load_module(ROOT / "fz_blender_addon" / "jobs.py", "fz_jobs")
 
 
 def test_job_runs_in_a_thread_reports_and_cancels():
