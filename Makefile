@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 FZ := $(VENV)/bin/fz
 export FZ_CACHE_DIR ?= $(HOME)/.cache/fz_fit
 
-.PHONY: setup demo test bench assets extension clean
+.PHONY: setup demo test bench assets extension dist clean
 
 setup: $(VENV)/.fz-ready
 
@@ -27,12 +27,17 @@ test: setup
 
 bench: setup
 	$(PY) benchmarks/bench_body_models.py
+	$(FZ) bench --out out/bench
 
 assets: setup
 	$(PY) -m core.body.build_assets
 
 extension: setup
 	$(PY) tools/build_extension.py --output-dir dist
+
+# Per-platform zips carrying the engine's wheels (requirements-extension.txt), cached in build/wheels.
+dist: setup
+	$(PY) tools/build_dist.py --output-dir dist
 
 clean:
 	rm -rf $(VENV) out build dist .pytest_cache

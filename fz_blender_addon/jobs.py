@@ -38,9 +38,16 @@ class Job:
         self.started = None
         self.finished = False
         self.last_progress = (0, 0, "")
+        self._live = None  # (thread id, callback) while ``run_sync`` runs
 
     # -- running --------------------------------------------------------------------------
     def _progress(self, done: int, total: int, text: str = "") -> None:
+        live = self._live
+        if live is not None:  # run_sync: report at once from the running thread, drop others'
+            if threading.get_ident() == live[0] and live[1] is not None:
+                self.last_progress = (int(done), int(total), str(text))
+                live[1](int(done), int(total), str(text))
+            return
         self._events.put(("progress", int(done), int(total), str(text)))
 
     def _run(self) -> None:
@@ -81,14 +88,18 @@ class Job:
 
     def run_sync(self, on_progress: Callable | None = None):
         """Run in the calling thread; returns the result or re-raises the work's exception.
-        ``on_progress(done, total, text)`` is called as the work reports."""
+        ``on_progress(done, total, text)`` is called as the work reports, at once (so a
+        headless run prints "building Anny's cache" before the wait, not after); reports from
+        other threads the work starts (a ticker) are dropped: only this thread may touch bpy."""
         self._claim()
-        self._run()
+        self._live = (threading.get_ident(), on_progress)
+        try:
+            self._run()
+        finally:
+            self._live = None
         result, error = None, None
         for ev in self.poll():
-            if ev[0] == "progress" and on_progress is not None:
-                on_progress(*ev[1:])
-            elif ev[0] == "done":
+            if ev[0] == "done":
                 result = ev[1]
             elif ev[0] == "error":
                 error = ev[1]

@@ -1,4 +1,5 @@
-"""The extension's preferences (Edit > Preferences > Add-ons > FZ Fit): body model, device, quality.
+"""The extension's preferences (Edit > Preferences > Add-ons > FZ Fit): body model, device, quality,
+and the optional external engine (a Python interpreter the fits run in, with a check button).
 
 Only Blender glue: the values are handed to the engine by the operators that need them.
 """
@@ -38,6 +39,11 @@ class FZ_AddonPreferences(bpy.types.AddonPreferences):
                          description="Where the fitting engine runs")
     quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="balanced",
                           description="Preset trading fitting time for accuracy")
+    external_python: StringProperty(
+        name="External engine", subtype="FILE_PATH", default="",
+        description="Optional: a Python 3.11+ interpreter that has the engine's dependencies (for example a CUDA "
+                    "build of torch). Fits then run in it as a separate process. Empty: the engine bundled "
+                    "with the extension")
 
     def draw(self, context):
         layout = self.layout
@@ -50,6 +56,14 @@ class FZ_AddonPreferences(bpy.types.AddonPreferences):
             layout.label(text="Set the folder of your SMPL-X model files", icon="ERROR")
         layout.prop(self, "device")
         layout.prop(self, "quality")
+        box = layout.box()
+        box.label(text="External engine (optional)")
+        box.prop(self, "external_python", text="Python")
+        row = box.row()
+        row.enabled = bool(self.external_python.strip())
+        row.operator("fz.check_external_engine", icon="CHECKMARK")
+        if not self.external_python.strip():
+            box.label(text="Empty: fits run in Blender with the bundled engine", icon="INFO")
 
 
 def get_preferences(context=None) -> FZ_AddonPreferences | None:
@@ -66,4 +80,31 @@ def body_model_request(prefs) -> tuple[str, dict]:
     return "smplx", {"model_path": bpy.path.abspath(prefs.smplx_model_dir)}
 
 
-CLASSES = (FZ_AddonPreferences,)
+def external_python(prefs) -> str:
+    """The external engine's interpreter path from the preferences ('' when unset)."""
+    text = getattr(prefs, "external_python", "") if prefs is not None else ""
+    return bpy.path.abspath(text.strip()) if text and text.strip() else ""
+
+
+class FZ_OT_check_external_engine(bpy.types.Operator):
+    """Check that the external engine runs and has torch and the engine's other dependencies"""
+
+    bl_idname = "fz.check_external_engine"
+    bl_label = "Check External Engine"
+    bl_options = {"INTERNAL"}
+
+    def execute(self, context):
+        from . import common
+
+        def work():
+            from .external import check_python
+
+            info = check_python(external_python(get_preferences(context)) or "")
+            self.report({"INFO"}, f"External engine {info['executable']}: Python "
+                                  f"{'.'.join(str(v) for v in info['version'])}, torch {info['torch']}, "
+                                  f"CUDA {'available' if info.get('cuda') else 'not available'}")
+            return {"FINISHED"}
+        return common.run_reporting(self, work)
+
+
+CLASSES = (FZ_AddonPreferences, FZ_OT_check_external_engine)

@@ -9,6 +9,8 @@ Everything here calls the engine (``core``); nothing here computes fitting maths
 from __future__ import annotations
 
 import math
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -60,10 +62,83 @@ def method_config(method: str, quality: str = "balanced", overrides=()) -> tuple
     return cfg, skipped
 
 
-def load_model(name: str = "anny", kwargs: dict | None = None):
+TICK_S = 2.0  # how often the status bar is refreshed while Anny's cache is being built
+
+
+class _Ticker:
+    """Passes the body model's messages on to ``report(text)``; after "building Anny's model
+    cache" (about a minute, once per cache folder) it repeats that message every ``TICK_S``
+    seconds with the time spent so far, from a timer thread, until ``stop``."""
+
+    def __init__(self, report):
+        self._report = report
+        self._stop = threading.Event()
+        self._thread = None
+
+    def message(self, text: str) -> None:
+        self._report(text)
+        if text.startswith("building") and self._thread is None:
+            t0 = time.monotonic()
+
+            def tick():
+                while not self._stop.wait(TICK_S):
+                    self._report(f"{text}: {time.monotonic() - t0:.0f} s so far")
+            self._thread = threading.Thread(target=tick, name="FZ Fit: cache progress", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(TICK_S + 1.0)
+
+
+SEED_DIR = "anny_seed"  # Anny's model data shipped in the zips (tools/build_dist.py), v<N>/<file>
+
+
+def seed_anny_cache(report=None) -> list[Path]:
+    """Copy the Anny model data the extension ships (``anny_seed/``, in the zips only) into
+    Anny's cache folder (the extension's user folder), for the files not there yet; returns
+    the files copied. With them the first run loads in seconds and needs no warp; without
+    them (a source install) Anny builds its cache on first use (about a minute)."""
+    import shutil
+
+    from ..core.body.anny_model import anny_cache_dir
+
+    seed = Path(__file__).resolve().parent.parent / SEED_DIR
+    if not seed.is_dir():
+        return []
+    cache = anny_cache_dir()
+    copied = []
+    for src in sorted(p for p in seed.rglob("*") if p.is_file()):
+        dst = cache / src.relative_to(seed)
+        if dst.is_file() and dst.stat().st_size == src.stat().st_size:
+            continue
+        if report is not None and not copied:
+            report(f"first run: installing Anny's model data into {cache}")
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dst.with_name(dst.name + ".part")
+        shutil.copyfile(src, tmp)
+        tmp.replace(dst)  # atomic: a half-copied file is never taken for the cache
+        copied.append(dst)
+    return copied
+
+
+def load_model(name: str = "anny", kwargs: dict | None = None, report=None):
+    """The body model (built once per process). Anny's shipped model data is installed into
+    its cache first (``seed_anny_cache``). ``report(text)``, when given, is told about a
+    first-run cache build (Anny without shipped data: about a minute, in the extension's user
+    folder) while it lasts."""
     from ..core.body import load_body_model
 
-    return load_body_model(name, **dict(kwargs or {}))
+    if name == "anny":
+        seed_anny_cache(report)
+    if report is None:
+        return load_body_model(name, **dict(kwargs or {}))
+    ticker = _Ticker(report)
+    try:
+        return load_body_model(name, progress=ticker.message, **dict(kwargs or {}))
+    finally:
+        ticker.stop()
 
 
 def _dataset(root: str):
@@ -96,6 +171,7 @@ class FitRequest:
     resume: bool = False
     overwrite: bool = False
     warm_start: bool = True
+    external_python: str = ""   # the preferences' external engine (a Python path); empty: in-process
 
 
 @dataclass
@@ -175,13 +251,49 @@ def _read_back(out: Path, recording: str, name: str) -> tuple[dict, dict, float,
         list(rec.get("flags") or [])
 
 
+def _external_outcomes(req: FitRequest, ds, rec: str, names: list, method: str, cfg: dict, skipped: list,
+                       out, progress_at, should_stop):
+    """Fit ``names`` with ``method`` in the preferences' external engine (``external.run_fit``):
+    outcomes like ``fit_recording``'s (``result`` None: the fits are read back from ``out``)."""
+    from types import SimpleNamespace as NS
+
+    from . import external
+    from ..core import paths
+
+    overrides = [t for t in [*QUALITY_OVERRIDES.get(req.quality, ()), *parse_overrides(req.overrides)]
+                 if t.split("=", 1)[0].strip() not in skipped]
+    run = external.ExternalRun(python=req.external_python, data_root=str(ds.root), recording=rec, names=list(names),
+                               method=cfg.get("method", method), out=Path(out), overrides=overrides,
+                               body_model=req.body_model, model_path=(req.body_model_kwargs or {}).get("model_path"),
+                               resume=req.resume, warm_start=req.warm_start)
+    for o in external.run_fit(run, cache_dir=paths.cache_dir(), progress=progress_at, should_stop=should_stop):
+        yield NS(name=o.name, status=o.status, result=None, message=o.message, flags=o.flags, warm=o.warm)
+
+
+def _method_out(req: FitRequest, method: str):
+    """The results folder of ``method`` (``out_dirs`` wins over ``out_root``), or None."""
+    if req.out_dirs and method in req.out_dirs:
+        return Path(req.out_dirs[method])
+    if req.out_root:
+        return Path(req.out_root) / method
+    return None
+
+
 def fit_work(req: FitRequest):
     """``work(progress, should_stop) -> FitBatch``: every method of ``req`` over its frames.
 
+    In-process by default; with ``req.external_python`` each method's fit runs in that
+    interpreter (``external.py``: ``fz fit`` in a child process, results read back from its
+    output folder, a temporary one when the request names none), and only the rig is built here.
+
     Raises ``FZError`` (naming the file or the frame) when the dataset, recording, scene or
-    frame selection is bad, or when no frame at all could be fitted (not when cancelled)."""
+    frame selection is bad, when the external engine is unusable, or when no frame at all could
+    be fitted (not when cancelled)."""
 
     def work(progress, should_stop) -> FitBatch:
+        import shutil
+        import tempfile
+
         import torch
 
         from ..core.body.rig import build_rig
@@ -202,66 +314,86 @@ def fit_work(req: FitRequest):
             ds.select(rec, ",".join(names))  # unknown names -> ParameterError
         scene_name = ds.scene_name(rec)
         total = len(names) * len(req.methods)
+        external = bool(req.external_python and req.external_python.strip())
+        if external:
+            from .external import check_python
+
+            progress(0, total, f"checking the external engine {req.external_python}")
+            check_python(req.external_python)
         progress(0, total, "loading the scene")
         scene = ds.load_scene(scene_name)
         if should_stop():
             return FitBatch(str(ds.root), rec, scene_name, len(all_names), names, "", {}, cancelled=True)
         progress(0, total, "loading the body model")
-        model = load_model(req.body_model, req.body_model_kwargs)
+        model = load_model(req.body_model, req.body_model_kwargs, report=lambda text: progress(0, total, text))
         batch = FitBatch(str(ds.root), rec, scene_name, len(all_names), names, model.name, {})
         done = 0
         pos = {n: i for i, n in enumerate(names)}
         index_of = {n: i for i, n in enumerate(all_names)}
-        for method in req.methods:
-            cfg, skipped = method_config(method, req.quality, req.overrides)
-            mf = MethodFits(method, cfg, skipped_overrides=skipped)
-            batch.methods[method] = mf
-            if should_stop():
-                batch.cancelled = True
-                break
-            progress(done, total, f"{method}: preparing the scene")
-            prep = prepare_scene(scene, calibration=ds.calibration(),
-                                 sdf_dim=int(cfg.get("scene", {}).get("sdf_dim", 128)))
-            out = None
-            if req.out_dirs and method in req.out_dirs:
-                out = Path(req.out_dirs[method])
-            elif req.out_root:
-                out = Path(req.out_root) / method
-            if out is not None:
-                out.mkdir(parents=True, exist_ok=True)
-                write_run_json(out, cfg.get("method", method), cfg, model, str(ds.root), rec,
-                               [*QUALITY_OVERRIDES.get(req.quality, ()), *parse_overrides(req.overrides)])
-                mf.out = str(out)
-            progress(done, total, f"{method}: fitting {names[0]}")
-            for outcome in fit_recording(ds, rec, names, cfg, model, out=out, resume=req.resume and out is not None,
-                                         overwrite=req.overwrite, warm_start=req.warm_start, prep=prep,
-                                         should_stop=should_stop):
-                done += 1
-                idx = index_of[outcome.name]
-                if outcome.status == "fitted":
-                    r = outcome.result
-                    mf.fits.append(FrameFit(outcome.name, idx, {k: np.asarray(v, np.float32).reshape(1, -1)
-                                                                for k, v in r.params.items()},
-                                            dict(r.metrics), float(r.timings.get("total", 0.0)), list(outcome.flags),
-                                            bool(outcome.warm)))
-                elif outcome.status == "skipped":
-                    params, metrics, seconds, flags = _read_back(out, rec, outcome.name)
-                    mf.fits.append(FrameFit(outcome.name, idx, params, metrics, seconds, flags, status="skipped"))
+        scratch = []  # temporary results folders of external fits
+        try:
+            for method in req.methods:
+                cfg, skipped = method_config(method, req.quality, req.overrides)
+                mf = MethodFits(method, cfg, skipped_overrides=skipped)
+                batch.methods[method] = mf
+                if should_stop():
+                    batch.cancelled = True
+                    break
+                out = _method_out(req, method)
+                if external:
+                    if out is None:
+                        out = Path(tempfile.mkdtemp(prefix="fz_fit_external_"))
+                        scratch.append(out)
+                    else:
+                        mf.out = str(out)
+                    base = done
+                    outcomes = _external_outcomes(req, ds, rec, names, method, cfg, skipped, out,
+                                                  lambda n, text, base=base: progress(base + n, total, text),
+                                                  should_stop)
                 else:
-                    msg = _no_person_message(ds, rec, outcome.name, outcome.flags) or \
-                        f"frame {outcome.name} of {rec}: {outcome.message}" + \
-                        (f" (flags: {', '.join(outcome.flags)})" if outcome.flags else "")
-                    mf.failed.append((outcome.name, msg))
-                nxt = pos.get(outcome.name, len(names)) + 1
-                progress(done, total, f"{method}: {outcome.name} {outcome.status}"
-                         + (f", next {names[nxt]}" if nxt < len(names) else ""))
-            if should_stop():
-                batch.cancelled = True
-            if mf.fits:
-                mf.fits.sort(key=lambda f: f.index)
-                mf.rig = build_rig(model, [{k: torch.as_tensor(v) for k, v in f.params.items()} for f in mf.fits])
-            if batch.cancelled:
-                break
+                    progress(done, total, f"{method}: preparing the scene")
+                    prep = prepare_scene(scene, calibration=ds.calibration(),
+                                         sdf_dim=int(cfg.get("scene", {}).get("sdf_dim", 128)))
+                    if out is not None:
+                        out.mkdir(parents=True, exist_ok=True)
+                        write_run_json(out, cfg.get("method", method), cfg, model, str(ds.root), rec,
+                                       [*QUALITY_OVERRIDES.get(req.quality, ()), *parse_overrides(req.overrides)])
+                        mf.out = str(out)
+                    progress(done, total, f"{method}: fitting {names[0]}")
+                    outcomes = fit_recording(ds, rec, names, cfg, model, out=out,
+                                             resume=req.resume and out is not None, overwrite=req.overwrite,
+                                             warm_start=req.warm_start, prep=prep, should_stop=should_stop)
+                for outcome in outcomes:
+                    done += 1
+                    idx = index_of[outcome.name]
+                    if outcome.status == "fitted" and outcome.result is not None:
+                        r = outcome.result
+                        mf.fits.append(FrameFit(outcome.name, idx, {k: np.asarray(v, np.float32).reshape(1, -1)
+                                                                    for k, v in r.params.items()},
+                                                dict(r.metrics), float(r.timings.get("total", 0.0)),
+                                                list(outcome.flags), bool(outcome.warm)))
+                    elif outcome.status in ("fitted", "skipped"):  # read back: external, or resumed
+                        params, metrics, seconds, flags = _read_back(out, rec, outcome.name)
+                        mf.fits.append(FrameFit(outcome.name, idx, params, metrics, seconds, flags,
+                                                bool(outcome.warm), status=outcome.status))
+                    else:
+                        msg = _no_person_message(ds, rec, outcome.name, outcome.flags) or \
+                            f"frame {outcome.name} of {rec}: {outcome.message}" + \
+                            (f" (flags: {', '.join(outcome.flags)})" if outcome.flags else "")
+                        mf.failed.append((outcome.name, msg))
+                    nxt = pos.get(outcome.name, len(names)) + 1
+                    progress(done, total, f"{method}: {outcome.name} {outcome.status}"
+                             + (f", next {names[nxt]}" if nxt < len(names) else ""))
+                if should_stop():
+                    batch.cancelled = True
+                if mf.fits:
+                    mf.fits.sort(key=lambda f: f.index)
+                    mf.rig = build_rig(model, [{k: torch.as_tensor(v) for k, v in f.params.items()} for f in mf.fits])
+                if batch.cancelled:
+                    break
+        finally:
+            for folder in scratch:
+                shutil.rmtree(folder, ignore_errors=True)
         if batch.fitted == 0 and not batch.cancelled:
             failures = [m for mf in batch.methods.values() for _, m in mf.failed]
             if len(failures) == 1:
