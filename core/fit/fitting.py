@@ -203,8 +203,7 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
             params, info = fit_init.initialise(ctx, frame, base)
             timings["stages"]["init"] = time.perf_counter() - t0
             stages_run.append({"name": "init", **{k: v for k, v in info.items() if k != "target"}})
-        fz_cfg = {k: v for k, v in cfg.get("freezone", {}).items() if k != "reuse_within"}
-        provider = freezone_provider or make_provider(fz_cfg)
+        provider = freezone_provider or make_provider(cfg.get("freezone", {}))
         warm = init is not None and "warm_start" in timings
         stage_list = _stage_list(cfg, warm)
         candidates = stages_run[-1].pop("candidates", []) if stages_run and stages_run[-1]["name"] == "init" else []

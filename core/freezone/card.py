@@ -278,8 +278,24 @@ def write_model_card(out, metrics: dict, extra_notes: str = "") -> Path:
         "network saw centres within a few cm of the true pelvis only.", "",
     ]
     path = out / "MODEL_CARD.md"
+    fits = fits_section(path)
+    if fits:  # measured separately (fits on a benchmark): kept when the card is rewritten
+        lines += [fits.rstrip(), ""]
     atomic_write_text(path, "\n".join(lines))
     return path
+
+
+FITS_HEADING = "## Fits: FZNet against the geometric free zone"
+
+
+def fits_section(card_path) -> str:
+    """The card's fit-comparison section (from ``FITS_HEADING`` to the end), or ''."""
+    p = Path(card_path)
+    if not p.is_file():
+        return ""
+    text = p.read_text(encoding="utf-8")
+    i = text.find(FITS_HEADING)
+    return text[i:] if i >= 0 else ""
 
 
 def main(argv=None) -> int:
