@@ -110,17 +110,19 @@ class GeometricFreeZone:
     reach: float = 0.4
 
     def compute(self, centre_world, frame, prep, current_vertices) -> FreeZone:
+        """The zone on the grid around ``centre_world`` (3,) world frame. The four tests are
+        independent per node, so they run cheapest and most selective first (floor, camera,
+        reach) and the scene SDF is read only at the nodes still free (a sixth of the grid)."""
         import time
 
         t0 = time.perf_counter()
         c = np.asarray(centre_world, np.float64).reshape(3)
         lo, hi = c - self.size / 2.0, c + self.size / 2.0
         nodes = grid_points(lo, hi, self.dim)
-        free = prep.sdf_np(nodes) > self.sdf_margin
-        free &= nodes[:, 2] > prep.floor_z + self.floor_margin
-        info = {"after_scene": int(free.sum())}
+        free = nodes[:, 2] > prep.floor_z + self.floor_margin
+        info = {"after_floor": int(free.sum())}
         # carve the space the depth camera sees as empty
-        zbuf = depth_map(observed_points_cam(frame, prep), prep.camera, self.stride)
+        zbuf = _frame_depth_map(frame, prep, self.stride)
         idx = np.flatnonzero(free)
         uv, z = prep.camera.project_cam_np(prep.camera.to_cam_np(nodes[idx]))
         cell = np.floor(uv / self.stride).astype(np.int64)
@@ -141,11 +143,32 @@ class GeometricFreeZone:
         if len(anchors) and len(idx):
             d = cKDTree(anchors).query(nodes[idx], k=1, distance_upper_bound=self.reach, workers=-1)[0]
             free[idx[~np.isfinite(d)]] = False
+        info["after_reach"] = int(free.sum())
+        # outside the scene
+        idx = np.flatnonzero(free)
+        if len(idx):
+            free[idx[prep.sdf_np(nodes[idx]) <= self.sdf_margin]] = False
         points = nodes[free].astype(np.float32)
         info["points"] = int(len(points))
         fld = mask_distance_field(free.reshape((self.dim,) * 3), lo, hi) if len(points) else None
         info["seconds"] = time.perf_counter() - t0
         return FreeZone(points=points, field=fld, info=info)
+
+
+def _frame_depth_map(frame, prep, stride: int) -> np.ndarray:
+    """``depth_map`` of everything the frame's depth camera saw, kept on the frame (every stage
+    of a fit asks for it again)."""
+    cache = getattr(frame, "_fz_depth_maps", None)
+    if cache is None:
+        cache = {}
+        try:
+            object.__setattr__(frame, "_fz_depth_maps", cache)
+        except (AttributeError, TypeError):  # a frame type that takes no attributes: no cache
+            pass
+    key = (id(prep.camera), int(stride))
+    if key not in cache:
+        cache[key] = depth_map(observed_points_cam(frame, prep), prep.camera, stride)
+    return cache[key]
 
 
 GEOMETRIC_KEYS = {"dim", "size", "sdf_margin", "floor_margin", "carve_margin", "stride", "reach"}
