@@ -40,6 +40,7 @@ def _fit_task(data, results, method, recording, sets):
     t0 = time.time()
     ds = ProxDataset(data)
     cfg = load_config(method, sets)
+    method = cfg.get("method", method)
     out = Path(results) / method
     counts = {"fitted": 0, "failed": 0, "skipped": 0}
     for outcome in fit_recording(ds, recording, ds.frames(recording), cfg, _MODEL, out=out, resume=True):
@@ -51,7 +52,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
     ap.add_argument("--results", required=True)
-    ap.add_argument("--methods", default="smplify-d,prox-d,ours")
+    ap.add_argument("--methods", default="smplify-d,prox-d,ours",
+                    help="method names or config .toml paths (results go to OUT/<the config's method>)")
     ap.add_argument("--recordings", default=None, help="comma separated (default: all)")
     ap.add_argument("--every", type=int, default=1, help="keep every N-th recording")
     ap.add_argument("--jobs", type=int, default=2)
@@ -74,7 +76,7 @@ def main():
     model = load_body_model("anny")
     for m in methods:
         cfg = load_config(m, args.set)
-        out = Path(args.results) / m
+        out = Path(args.results) / cfg.get("method", m)
         out.mkdir(parents=True, exist_ok=True)
         for r in recs:
             _write_run_json(out, cfg.get("method", m), cfg, model, argparse.Namespace(data=args.data, recording=r, set=list(args.set)))

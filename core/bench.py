@@ -396,7 +396,10 @@ def run(args) -> int:
     ds = ProxDataset(data)
     recordings = _pick_recordings(ds, args.recordings)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    runs = [(m, load_config(m, args.set)) for m in methods]
+    runs = []
+    for m in methods:  # a method name or a config .toml path, labelled by the config's method
+        cfg = load_config(m, args.set)
+        runs.append((cfg.get("method", m), cfg))
     for name, vmethods, sets in _parse_variants(args.variant, args.variant_methods):
         for m in vmethods:
             runs.append((f"{m} [{name}]", load_config(m, list(args.set) + sets)))

@@ -141,12 +141,7 @@ def run_dist(settings: dict, out: Path) -> None:
     except Exception:
         f["errors"]["child"] = traceback.format_exc()
     finally:
-        try:
-            addon_utils.disable(module, default_set=True)
-        except Exception:
-            f["errors"]["disable"] = traceback.format_exc()
-        f["classes_left"] = [n for n in dir(bpy.types) if n.startswith(("FZ_OT_", "FZ_PT_"))]
-        facts.save()
+        _finish(addon_utils, bpy, module, f, facts)
 
 
 # -- --external: the preferences' external engine -------------------------------------------------
@@ -224,12 +219,17 @@ def run_external(settings: dict, out: Path) -> None:
     except Exception:
         f["errors"]["child"] = traceback.format_exc()
     finally:
-        try:
-            addon_utils.disable(module, default_set=True)
-        except Exception:
-            f["errors"]["disable"] = traceback.format_exc()
-        f["classes_left"] = [n for n in dir(bpy.types) if n.startswith(("FZ_OT_", "FZ_PT_"))]
-        facts.save()
+        _finish(addon_utils, bpy, module, f, facts)
+
+
+def _finish(addon_utils, bpy, module, f, facts) -> None:
+    """Disable the extension, record the classes it left registered, save the facts."""
+    try:
+        addon_utils.disable(module, default_set=True)
+    except Exception:
+        f["errors"]["disable"] = traceback.format_exc()
+    f["classes_left"] = [n for n in dir(bpy.types) if n.startswith(("FZ_OT_", "FZ_PT_"))]
+    facts.save()
 
 
 if __name__ == "__main__":

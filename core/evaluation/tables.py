@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-METHOD_ORDER = ("smplify-d", "prox-d", "ours", "ours-no-fz", "ours-no-tsv", "ours-no-vm")
-ABLATIONS = ("ours", "ours-no-fz", "ours-no-tsv", "ours-no-vm")
+METHOD_ORDER = ("smplify-d", "prox-d", "ours", "ours-no-fz", "ours-no-tsv", "ours-no-vm", "ours-fznet", "ours-before")
+ABLATIONS = ("ours", "ours-no-fz", "ours-no-tsv", "ours-no-vm", "ours-fznet", "ours-before")
 METRIC_COLS = [("jpe", "JPE (mm)", 1.0), ("v2v", "V2V (mm)", 1.0), ("pa_jpe", "p.JPE (mm)", 1.0),
                ("pa_v2v", "p.V2V (mm)", 1.0), ("pm", "PM (mm)", 1.0), ("pm_sq", "PM (1e-3 m^2)", 1.0),
                ("nc", "NC (%)", 100.0), ("vnc", "VNC (%)", 100.0)]
