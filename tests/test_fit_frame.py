@@ -124,3 +124,16 @@ def test_nan_in_a_term_is_caught_and_flagged(setup, monkeypatch):
     res = fit_frame(frame, prep, m, load_config("smplify-d", FAST))
     assert "diverged" in res.flags
     assert all(np.isfinite(v).all() for v in res.params.values()) and np.isfinite(res.vertices).all()
+
+
+def test_init_race_and_warm_start_freeze(setup):
+    """``init.screen_iter``: both starts run a few iterations, the winner runs the whole stage;
+    a warm-started frame with ``warm_start.freeze = [betas]`` keeps the shape exactly."""
+    m, scene, cam, prep, frame, gt = setup
+    cfg = load_config("smplify-d", FAST + ["init.always_flip=true", "init.screen_iter=3"])
+    res = fit_frame(frame, prep, m, cfg)
+    assert res.status == "ok" and np.isfinite(res.vertices).all()
+    body = [s for s in res.stages if s["name"] == "body"][0]
+    assert len(body["candidate_losses"]) == 2 and body["losses"][-1] <= max(body["candidate_losses"])
+    warm = fit_frame(frame, prep, m, load_config("smplify-d", FAST), init=res.torch_params())
+    assert warm.timings.get("warm_start") and np.array_equal(warm.params["betas"], res.params["betas"])
