@@ -39,8 +39,15 @@ def knn(targets, queries, k: int, tree=None) -> torch.Tensor:
 
 def candidate_sq(x: torch.Tensor, y: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
     """(N,) squared distance from each of ``x`` (N, 3) to the nearest of its candidates
-    ``y[cand[i]]`` (``cand`` (N, k) into ``y`` (M, 3)); differentiable w.r.t. ``x`` and ``y``."""
-    return ((x[:, None, :] - y[cand]) ** 2).sum(-1).amin(1)
+    ``y[cand[i]]`` (``cand`` (N, k) into ``y`` (M, 3)); differentiable w.r.t. ``x`` and ``y``.
+
+    The nearest candidate is picked without autograd and only it is gathered with a gradient:
+    the same values and gradients as a min over all k (whose gradient reaches the minimum
+    only), with a backward pass over N points instead of N x k."""
+    with torch.no_grad():
+        j = ((x[:, None, :] - y[cand]) ** 2).sum(-1).argmin(1)
+        idx = cand.gather(1, j[:, None])[:, 0]
+    return ((x - y[idx]) ** 2).sum(-1)
 
 
 def exact_sq(x: torch.Tensor, y: torch.Tensor, tree=None) -> torch.Tensor:
