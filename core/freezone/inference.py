@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from ..errors import InputFileError, ParameterError
+from ..geometry.grid import GridGeometry
 from ..paths import asset_path
 from ..threads import torch_threads
 from .network import FZNet, FZNetConfig
@@ -148,7 +149,7 @@ def load_fznet(path=None, device="cpu", check_sidecar: bool = True) -> FZNet:
 
 # -- prediction ------------------------------------------------------------------------------------
 @dataclass(eq=False)
-class GridPrediction:
+class GridPrediction(GridGeometry):
     """Predicted channels on a grid. values: (D, D, D, 2) float32 [body, scene] signed distances,
     metres (coarse values at skipped nodes); evaluated: (D, D, D) bool, nodes the decoder ran on;
     grid_min / grid_max: (3,) world frame, metres; seconds: timings."""
@@ -158,19 +159,6 @@ class GridPrediction:
     grid_min: np.ndarray
     grid_max: np.ndarray
     seconds: dict = field(default_factory=dict)
-
-    @property
-    def dim(self) -> int:
-        return int(self.values.shape[0])
-
-    @property
-    def spacing(self) -> np.ndarray:
-        return (self.grid_max - self.grid_min) / (self.dim - 1)
-
-    def points(self) -> np.ndarray:
-        from ..geometry.grid import grid_points
-
-        return grid_points(self.grid_min, self.grid_max, self.dim)
 
     def free_mask(self, floor_z: float | None, threshold: float = DEFAULT_THRESHOLD,
                   scene_margin: float = DEFAULT_SCENE_MARGIN, floor_margin: float = DEFAULT_FLOOR_MARGIN,

@@ -19,8 +19,27 @@ import torch
 from ..errors import ParameterError
 
 
+class GridGeometry:
+    """Where the nodes of a grid are, for any class with ``values`` (D, D, D, ...) and ``grid_min``
+    / ``grid_max`` (3,) world frame, metres (see the module docstring)."""
+
+    @property
+    def dim(self) -> int:
+        """Number of nodes per axis, D."""
+        return int(self.values.shape[0])
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """(3,) metres between neighbouring nodes along x, y, z."""
+        return (self.grid_max - self.grid_min) / (self.dim - 1)
+
+    def points(self) -> np.ndarray:
+        """(D^3, 3) float64 world positions of the nodes, in the C order of ``values``."""
+        return grid_points(self.grid_min, self.grid_max, self.dim)
+
+
 @dataclass(eq=False)
-class DenseGrid:
+class DenseGrid(GridGeometry):
     """A scalar field sampled on a regular grid.
 
     values:   (D, D, D) float32, indexed [x, y, z] (the unit is the field's, metres for distances).
@@ -48,20 +67,6 @@ class DenseGrid:
                 f"DenseGrid needs grid_max > grid_min on every axis, got min {self.grid_min} "
                 f"max {self.grid_max}")
         self._torch_cache = {}
-
-    @property
-    def dim(self) -> int:
-        """Number of nodes per axis, D."""
-        return int(self.values.shape[0])
-
-    @property
-    def spacing(self) -> np.ndarray:
-        """(3,) metres between neighbouring nodes along x, y, z."""
-        return (self.grid_max - self.grid_min) / (self.dim - 1)
-
-    def points(self) -> np.ndarray:
-        """(D^3, 3) float64 world positions of the nodes, in the C order of ``values``."""
-        return grid_points(self.grid_min, self.grid_max, self.dim)
 
     def torch_values(self, dtype=torch.float32, device=None) -> torch.Tensor:
         """``values`` as a (D, D, D) torch tensor (cached per dtype / device; do not modify)."""
