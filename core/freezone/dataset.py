@@ -25,12 +25,13 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputFileError, ParameterError
+from .network import check_config_keys
 
 log = logging.getLogger(__name__)
 
@@ -80,10 +81,7 @@ class DataConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "DataConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ParameterError(f"unknown FZNet data config keys: {', '.join(sorted(unknown))}")
+        check_config_keys(cls, d, "FZNet data config")
         d = dict(d)
         if "sigmas" in d:
             d["sigmas"] = tuple(float(s) for s in d["sigmas"])

@@ -31,6 +31,13 @@ from torch.nn import functional as F
 from ..errors import ParameterError
 
 
+def check_config_keys(cls, d: dict, what: str) -> None:
+    """``ParameterError`` naming the keys of ``d`` that are not fields of the dataclass ``cls``."""
+    unknown = set(d) - {f.name for f in fields(cls)}
+    if unknown:
+        raise ParameterError(f"unknown {what} keys: {', '.join(sorted(unknown))}")
+
+
 @dataclass
 class FZNetConfig:
     """Sizes of the network and of its inputs. The reference sizes (method-spec A) are in
@@ -83,10 +90,7 @@ class FZNetConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "FZNetConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ParameterError(f"unknown FZNet config keys: {', '.join(sorted(unknown))}")
+        check_config_keys(cls, d, "FZNet config")
         return cls(**d)
 
 
