@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from core.errors import ParameterError
 from core.fit import terms as T
@@ -207,3 +208,21 @@ def test_nan_guard_restores_the_last_good_parameters():
     assert rep.stopped == "diverged"
     assert torch.isfinite(x).all()
     np.testing.assert_allclose(x.detach().numpy(), start.numpy())  # first outer step failed: start kept
+
+
+def test_init_root_does_not_depend_on_the_first_orientation_asked(anny_model):
+    """The init caches the body's root per shape; its float rounding once depended on the
+    orientation of the first start a process tried, so a fit depended on what was fitted before."""
+    from core.fit import init as fit_init
+    from core.fit.init import _init_params
+
+    base = anny_model.zero_params(1)
+    target = np.array([0.3, -1.2, 0.9])
+    R1 = Rotation.from_rotvec([0.3, 2.0, -0.4]).as_matrix()
+    R2 = Rotation.from_rotvec([-1.1, 0.2, 2.7]).as_matrix()
+    fit_init._ROOT_CACHE.clear()
+    first = _init_params(anny_model, R1, target, base)["transl"]
+    fit_init._ROOT_CACHE.clear()
+    _init_params(anny_model, R2, target, base)
+    after_another = _init_params(anny_model, R1, target, base)["transl"]
+    assert torch.equal(first, after_another)

@@ -99,7 +99,11 @@ def _init_params(model, R: np.ndarray, target: np.ndarray, base: dict) -> dict:
     if key not in _ROOT_CACHE:
         with torch.no_grad():
             _ROOT_CACHE.clear() if len(_ROOT_CACHE) > 64 else None
-            _ROOT_CACHE[key] = model(**{**p, "transl": torch.zeros(1, 3)}).joints[0, 0].numpy()
+            # with the identity orientation, not ``R``: the root does not depend on it, but its
+            # float rounding does, and the cache must not keep the first caller's rounding
+            # (that made a fit depend on which frame the process fitted first)
+            zero = {**p, "transl": torch.zeros(1, 3), "global_orient": torch.zeros_like(p["global_orient"])}
+            _ROOT_CACHE[key] = model(**zero).joints[0, 0].numpy()
     root = _ROOT_CACHE[key]
     p["transl"] = torch.as_tensor(target - root, dtype=torch.float32)[None].clone()
     return p
