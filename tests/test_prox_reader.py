@@ -12,6 +12,7 @@ from core.data import (
     ProxDataset, depth_png_to_metres, depth_to_color_scan, iter_frames, load_calibration,
     read_openpose_json, select_frames, unproject_depth_to_common,
 )
+from core.data.depth import unproject_pixels_to_common
 from core.errors import FZError, InputFileError, ParameterError
 from tests import prox_fixtures as pf
 
@@ -246,6 +247,12 @@ def test_unproject_matches_independent_model(ds):
     expected_common = (p_ir - pf.IR_T) @ pf.rodrigues(pf.IR_RVEC)
     np.testing.assert_allclose(common[v, u], expected_common, atol=1e-5)
     np.testing.assert_array_equal(unproject_depth_to_common(depth, calib.ir), common)
+    # the per-camera ray table gives the same points as undistorting the pixels themselves
+    rng = np.random.default_rng(0)
+    v, u = rng.integers(0, 424, 500), rng.integers(0, 512, 500)
+    d = rng.uniform(0.5, 4.0, 500)
+    np.testing.assert_array_equal(unproject_pixels_to_common(u, v, d, calib.ir, image_shape=(424, 512)),
+                                  unproject_pixels_to_common(u, v, d, calib.ir))
 
 
 def test_scan_world_and_without_color(ds, good_frame):

@@ -31,19 +31,49 @@ def _cam_arrays(cam) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             np.asarray(cam["view_mtx"], dtype=np.float64).reshape(3, 4))
 
 
-def unproject_pixels_to_common(u: np.ndarray, v: np.ndarray, d: np.ndarray, ir_cam) -> np.ndarray:
+_RAY_TABLES: dict = {}   # (K, k, shape) bytes -> (H * W, 2) undistorted rays; a few MB each
+_RAY_TABLES_MAX = 4
+
+
+def ir_pixel_rays(ir_cam, shape: tuple[int, int]) -> np.ndarray:
+    """(H * W, 2) float64 normalised image coordinates (``cv2.undistortPoints``) of every pixel
+    of an (H, W) = ``shape`` depth image, row-major; the same for every frame of a camera, so
+    it is computed once and kept (the undistortion is most of an unprojection's cost)."""
+    K, k, _ = _cam_arrays(ir_cam)
+    h, w = int(shape[0]), int(shape[1])
+    key = (K.tobytes(), k.tobytes(), h, w)
+    table = _RAY_TABLES.get(key)
+    if table is None:
+        v, u = np.divmod(np.arange(h * w), w)
+        uv = np.stack([u, v], axis=-1).astype(np.float64).reshape(1, -1, 2)
+        table = cv2.undistortPoints(uv, K, k).reshape(-1, 2)
+        if len(_RAY_TABLES) >= _RAY_TABLES_MAX:
+            _RAY_TABLES.pop(next(iter(_RAY_TABLES)))
+        _RAY_TABLES[key] = table
+    return table
+
+
+def unproject_pixels_to_common(u: np.ndarray, v: np.ndarray, d: np.ndarray, ir_cam,
+                               image_shape: tuple[int, int] | None = None) -> np.ndarray:
     """IR pixels to 3D points in the common Kinect frame.
 
     u, v: (N,) pixel column / row of the (mirrored) depth image; d: (N,) depth, metres.
     ir_cam: the raw IR camera dict (``camera_mtx``, ``k``, ``view_mtx``).
+    image_shape: (H, W) of the depth image when u, v are its integer pixels: the undistorted
+    rays then come from ``ir_pixel_rays`` (the same values, computed once per camera).
     Returns (N, 3) float64, metres, common frame: ``cv2.undistortPoints`` -> normalised xy,
     times depth -> IR camera space, then ``(xyz - view[:, 3]) @ view[:, :3]``.
     """
     K, k, view = _cam_arrays(ir_cam)
-    uv = np.stack([u, v], axis=-1).astype(np.float64).reshape(1, -1, 2)
-    if uv.shape[1] == 0:
+    u = np.asarray(u).reshape(-1)
+    v = np.asarray(v).reshape(-1)
+    if len(u) == 0:
         return np.zeros((0, 3))
-    xy = cv2.undistortPoints(uv, K, k).reshape(-1, 2)
+    if image_shape is not None and np.issubdtype(u.dtype, np.integer) and np.issubdtype(v.dtype, np.integer):
+        xy = ir_pixel_rays(ir_cam, image_shape)[v * int(image_shape[1]) + u]
+    else:
+        uv = np.stack([u, v], axis=-1).astype(np.float64).reshape(1, -1, 2)
+        xy = cv2.undistortPoints(uv, K, k).reshape(-1, 2)
     d = np.asarray(d, dtype=np.float64).reshape(-1, 1)
     xyz_ir = np.hstack([xy * d, d])
     return (xyz_ir - view[:, 3][None, :]) @ view[:, :3]
@@ -58,7 +88,7 @@ def unproject_depth_to_common(depth_m: np.ndarray, ir_cam) -> np.ndarray:
         ir_cam = ir_cam.ir
     h, w = depth_m.shape
     v, u = np.divmod(np.arange(h * w), w)
-    return unproject_pixels_to_common(u, v, depth_m.reshape(-1), ir_cam).reshape(h, w, 3)
+    return unproject_pixels_to_common(u, v, depth_m.reshape(-1), ir_cam, image_shape=(h, w)).reshape(h, w, 3)
 
 
 def common_to_color_cam(points_common: np.ndarray, calib: Calibration) -> np.ndarray:
@@ -107,7 +137,7 @@ def depth_to_color_scan(depth_m: np.ndarray, mask_color: np.ndarray, calib: Cali
     flat = np.asarray(depth_m, dtype=np.float64).reshape(-1)
     idx = np.flatnonzero(np.isfinite(flat) & (flat > 0))
     v, u = np.divmod(idx, w)
-    common = unproject_pixels_to_common(u, v, flat[idx], calib.ir)
+    common = unproject_pixels_to_common(u, v, flat[idx], calib.ir, image_shape=(h, w))
     cam = common_to_color_cam(common, calib)
     front = cam[:, 2] > MIN_Z_M
     common, cam = common[front], cam[front]
