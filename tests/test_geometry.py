@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from core.errors import InputFileError, ParameterError
 from core.geometry.grid import DenseGrid, grid_points, trilinear
-from core.geometry.nearest import NearestIndex, distance_field, nearest_distance
+from core.geometry.nearest import NearestIndex, distance_field, nearest_distance, nodes_within
 from core.geometry.procrustes import similarity_procrustes, similarity_procrustes_torch
 from core.geometry.raycast import RayCaster, room_box
 from core.geometry.sdf import (cached_scene_sdf, check_mesh, compute_scene_sdf, load_prox_sdf,
@@ -323,6 +323,26 @@ def test_distance_field_vs_brute_force():
     # truncation
     t = distance_field(pts, lo, hi, dim, truncate=0.05)
     np.testing.assert_allclose(t.values, np.minimum(field.values, 0.05), atol=1e-7)
+
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nodes_within_matches_a_query_per_node(seed):
+    """The distance-transform shortcut gives exactly the k-d answer, points outside the box too."""
+    rng = np.random.default_rng(seed)
+    lo = rng.uniform(-1, 0, 3)
+    hi = lo + rng.uniform(1.0, 2.0, 3)      # an anisotropic box: spacing differs per axis
+    dim = int(rng.integers(12, 40))
+    pts = rng.normal(0, 0.3, (int(rng.integers(50, 3000)), 3)) + (lo + hi) / 2
+    pts = np.concatenate([pts, hi + rng.uniform(0.05, 0.3, (20, 3))])   # beyond the box
+    nodes = grid_points(lo, hi, dim)
+    idx = np.flatnonzero(rng.random(len(nodes)) < 0.6)
+    for radius in (0.05, 0.25, 0.4):
+        brute = torch.cdist(torch.tensor(nodes[idx]), torch.tensor(pts)).min(1).values.numpy() <= radius
+        got = nodes_within(pts, lo, hi, dim, idx, radius)
+        assert 0 < brute.sum() < len(idx)
+        np.testing.assert_array_equal(got, brute)
+    assert not nodes_within(np.zeros((0, 3)), lo, hi, dim, idx, 0.4).any()
 
 
 # --------------------------------------------------------------------------- procrustes

@@ -16,10 +16,9 @@ from typing import Protocol
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 from ..geometry.grid import DenseGrid, grid_points
-from ..geometry.nearest import mask_distance_field
+from ..geometry.nearest import mask_distance_field, nodes_within
 
 
 @dataclass(eq=False)
@@ -59,7 +58,7 @@ def observed_points_cam(frame, prep, max_points: int = 200_000) -> np.ndarray:
         if len(idx) > max_points:
             idx = idx[:: int(np.ceil(len(idx) / max_points))]
         v, u = np.divmod(idx, depth.shape[1])
-        common = unproject_pixels_to_common(u, v, flat[idx], prep.calibration.ir)
+        common = unproject_pixels_to_common(u, v, flat[idx], prep.calibration.ir, image_shape=depth.shape)
         pts.append(common_to_color_cam(common, prep.calibration))
     p = np.concatenate(pts)
     return p[np.isfinite(p).all(1) & (p[:, 2] > 0.01)]
@@ -141,8 +140,7 @@ class GeometricFreeZone:
         anchors = np.concatenate(anchors)
         idx = np.flatnonzero(free)
         if len(anchors) and len(idx):
-            d = cKDTree(anchors).query(nodes[idx], k=1, distance_upper_bound=self.reach, workers=-1)[0]
-            free[idx[~np.isfinite(d)]] = False
+            free[idx[~nodes_within(anchors, lo, hi, self.dim, idx, self.reach)]] = False
         info["after_reach"] = int(free.sum())
         # outside the scene
         idx = np.flatnonzero(free)

@@ -131,3 +131,49 @@ def mask_distance_field(mask: np.ndarray, grid_min, grid_max) -> DenseGrid:
     spacing = (hi - lo) / (m.shape[0] - 1)
     d = distance_transform_edt(~m, sampling=spacing)
     return DenseGrid(d.astype(np.float32), lo, hi)
+
+
+def nodes_within(points, grid_min, grid_max, dim: int, node_index: np.ndarray, radius: float) -> np.ndarray:
+    """(K,) bool: which of the grid nodes ``node_index`` (K,) (flat, C order of ``grid_points``)
+    lie within ``radius`` metres of any of ``points`` (M, 3) -- the same answer as a k-d query
+    per node, for a fraction of its cost.
+
+    The points are snapped to their nearest nodes and a distance transform gives every node's
+    distance ``e`` to the snapped set; snapping moves a point by at most ``r`` = half a cell
+    diagonal, so the true distance is within ``e +- r``. Only the nodes in the shell
+    ``radius - r < e <= radius + r`` need the exact query. Points outside the grid's box cannot
+    be snapped: they get the exact query for every node the transform leaves out.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    idx = np.asarray(node_index, np.int64).reshape(-1)
+    p = _np_points(points, "nodes_within points")
+    out = np.zeros(len(idx), bool)
+    if len(p) == 0 or len(idx) == 0:
+        return out
+    lo = np.asarray(grid_min, np.float64).reshape(3)
+    hi = np.asarray(grid_max, np.float64).reshape(3)
+    dim = int(dim)
+    h = (hi - lo) / (dim - 1)
+    nodes = grid_points(lo, hi, dim)[idx]
+    inside = np.all((p >= lo) & (p <= hi), axis=1)
+    pin, pout = p[inside], p[~inside]
+    undecided = np.ones(len(idx), bool)
+    if len(pin):
+        cell = np.clip(np.rint((pin - lo) / h).astype(np.int64), 0, dim - 1)
+        mask = np.ones((dim,) * 3, bool)
+        mask[cell[:, 0], cell[:, 1], cell[:, 2]] = False
+        e = distance_transform_edt(mask, sampling=h).reshape(-1)[idx]
+        r = 0.5 * float(np.linalg.norm(h))
+        out = e <= radius - r
+        undecided = ~out & (e <= radius + r)
+        shell = np.flatnonzero(undecided)
+        if len(shell):
+            d = cKDTree(pin).query(nodes[shell], k=1, distance_upper_bound=radius, workers=1)[0]
+            out[shell] = np.isfinite(d)
+        undecided = ~out
+    if len(pout) and undecided.any():
+        rest = np.flatnonzero(undecided)
+        d = cKDTree(pout).query(nodes[rest], k=1, distance_upper_bound=radius, workers=1)[0]
+        out[rest] = np.isfinite(d)
+    return out
