@@ -286,7 +286,8 @@ def write_report(out: Path, info: dict) -> None:
         L += [f"## Seconds per stage, {phase} frames", "", "| stage | " + " | ".join(labels) + " |",
               "|---|" + "---|" * len(labels)]
         for st in stages:
-            L.append(f"| {st} | " + " | ".join(_fmt(S[lb][phase]["stages"].get(st)) for lb in labels) + " |")
+            name = f"{st} (part of {st[:-len('_freezone')]})" if st.endswith("_freezone") else st
+            L.append(f"| {name} | " + " | ".join(_fmt(S[lb][phase]["stages"].get(st)) for lb in labels) + " |")
         L += ["", f"Evaluations per stage ({phase}): " + "; ".join(
             f"{lb}: " + ", ".join(f"{k} {v:.0f}" for k, v in S[lb][phase]["evaluations"].items()) for lb in labels), ""]
         terms = sorted({k for lb in labels for k in S[lb][phase]["terms"]})
