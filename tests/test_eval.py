@@ -79,3 +79,25 @@ def test_eval_errors_name_the_folder(data, tmp_path):
     assert main(["eval", "--data", str(data), "--results", str(tmp_path / "missing")]) == 1
     (tmp_path / "empty").mkdir()
     assert main(["eval", "--data", str(data), "--results", str(tmp_path / "empty")]) == 1
+
+
+def test_paired_compare_known_differences(tmp_path):
+    """benchmarks/paired_compare.py: A - B on the frames both fitted, NC in points."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    p = tmp_path / "per_frame.csv"
+    with open(p, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "recording", "frame", "jpe", "nc"])
+        for i in range(20):
+            w.writerow(["a", "r", f"f{i}", 100.0 + 3.0, 0.99])
+            w.writerow(["b", "r", f"f{i}", 100.0, 0.98])
+        w.writerow(["a", "r", "only_a", 999.0, 0.0])       # not fitted by b: left out
+        w.writerow(["b", "r", "failed", "", ""])            # failed frame: left out
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "paired_compare.py"
+    out = subprocess.run([sys.executable, str(script), "a", "b", "--csv", str(p), "--metrics", "jpe,nc"],
+                         capture_output=True, text=True, check=True).stdout
+    assert "+3.00 (95 % CI +3.00 .. +3.00), median +3.00, n = 20" in out
+    assert "+1.00 (95 % CI +1.00 .. +1.00), median +1.00, n = 20" in out
