@@ -155,7 +155,9 @@ def nodes_within(points, grid_min, grid_max, dim: int, node_index: np.ndarray, r
     hi = np.asarray(grid_max, np.float64).reshape(3)
     dim = int(dim)
     h = (hi - lo) / (dim - 1)
-    nodes = grid_points(lo, hi, dim)[idx]
+    # the positions of the asked nodes only (the same numbers as ``grid_points(...)[idx]``)
+    ijk = np.unravel_index(idx, (dim,) * 3)
+    nodes = np.stack([np.linspace(lo[a], hi[a], dim)[ijk[a]] for a in range(3)], axis=-1)
     inside = np.all((p >= lo) & (p <= hi), axis=1)
     pin, pout = p[inside], p[~inside]
     undecided = np.ones(len(idx), bool)
