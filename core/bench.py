@@ -133,14 +133,26 @@ def run_fits(ds, recordings, n_frames, runs, model, progress=print) -> dict:
         names = ds.frames(rec)[:n_frames]
         frames = [(ds.load_frame(rec, n, with_color=False), ds.ground_truth(rec, n)) for n in names]
         prev = {label: None for label, _ in runs}
+        zone = {label: None for label, _ in runs}
         for k, (frame, gt) in enumerate(frames):
+            nxt = frames[k + 1][0] if k + 1 < len(frames) else None
             for label, cfg in runs:
                 reset_peak_memory()
-                res = fit_frame(frame, prep, model, cfg, init=prev[label])
+                # as ``fit_recording`` does: the next frame's first free zone is built ahead
+                res = fit_frame(frame, prep, model, cfg, init=prev[label], next_frame=nxt,
+                                zone=zone[label] if prev[label] is not None else None)
+                # a zone still being built ahead must not run on into the next method's fit: wait for
+                # it here and count the wait as this fit's (a sequence would wait at the next frame)
+                wait = res.next_zone.wait() if res.next_zone is not None else 0.0
                 out[label]["peak_mb"] = max(out[label]["peak_mb"], peak_memory_mb())
                 prev[label] = res.torch_params() if res.status == "ok" and "diverged" not in res.flags else None
+                zone[label] = res.next_zone
                 t = res.timings
-                record = {"recording": rec, "frame": frame.name, "total": t["total"], "stages": dict(t["stages"]),
+                stages = dict(t["stages"])
+                stages.update({f"{k}_background": v for k, v in t.get("background", {}).items()})
+                if wait > 0.0005:
+                    stages["wait_for_next_zone"] = wait
+                record = {"recording": rec, "frame": frame.name, "total": t["total"] + wait, "stages": stages,
                           "terms": dict(t["terms"]), "evaluations": dict(t["evaluations"]),
                           "status": res.status, "flags": list(res.flags), **_accuracy(res, gt)}
                 out[label]["warm" if k and "warm_start" in t else "cold"].append(record)
@@ -213,7 +225,8 @@ def scaling(ds, rec, model, base_cfg_fn, dims, scan_points, progress=print) -> d
     out = {"fz_dim": {}, "scan_points": {}, "scan_available": int(len(frame.scan_world))}
     for d in dims:
         res = fit_frame(frame, prep, model, base_cfg_fn([f"freezone.dim={d}"]))
-        fz = sum(v for k, v in res.timings["stages"].items() if k.endswith("_freezone"))
+        fz = sum(v for part in ("stages", "background") for k, v in res.timings.get(part, {}).items()
+                 if k.endswith("_freezone"))
         out["fz_dim"][d] = {"total": res.timings["total"], "freezone": fz}
         progress(f"  ours, free zone {d}^3: {res.timings['total']:.1f} s (zone {fz:.2f} s)")
     for n in scan_points:
@@ -286,7 +299,13 @@ def write_report(out: Path, info: dict) -> None:
         L += [f"## Seconds per stage, {phase} frames", "", "| stage | " + " | ".join(labels) + " |",
               "|---|" + "---|" * len(labels)]
         for st in stages:
-            name = f"{st} (part of {st[:-len('_freezone')]})" if st.endswith("_freezone") else st
+            name = st
+            if st.endswith("_freezone"):
+                name = f"{st} (part of {st[:-len('_freezone')]})"
+            elif st.endswith("_freezone_background"):
+                name = f"{st[:-len('_background')]} (built ahead in the background, not part of any stage)"
+            elif st == "wait_for_next_zone":
+                name = "waiting for the next frame's zone (part of the frame)"
             L.append(f"| {name} | " + " | ".join(_fmt(S[lb][phase]["stages"].get(st)) for lb in labels) + " |")
         L += ["", f"Evaluations per stage ({phase}): " + "; ".join(
             f"{lb}: " + ", ".join(f"{k} {v:.0f}" for k, v in S[lb][phase]["evaluations"].items()) for lb in labels), ""]

@@ -68,3 +68,45 @@ def test_bad_arguments(dataset, tmp_path):
     assert _fit(dataset, tmp_path / "x", method="nope") == 1
     assert main(["fit", "--data", str(dataset), "--recording", F.REC_GOOD, "--method", "ours", "--out",
                  str(tmp_path / "y"), "--set", "stages.0.weights.bogus=1"]) == 1
+
+
+def test_fit_recording_hands_each_fit_the_frame_that_comes_next(dataset, monkeypatch):
+    """A fit is told the frame fitted after it (so its free zone can be built ahead) only when
+    that frame loaded and will warm-start from it; the zone built ahead goes to that fit."""
+    import numpy as np
+    import torch
+
+    import core.fit.fitting as fitting
+    from core.data import ProxDataset
+    from core.fit.batch import fit_recording
+    from core.fit.config import load_config
+
+    calls = []
+
+    class _Result:
+        status, flags, timings, stages, metrics = "ok", [], {}, [], {}
+
+        def __init__(self, frame):
+            self.next_zone = ("zone for the frame after", frame.index)
+            self.params = {"transl": np.zeros((1, 3), np.float32)}
+
+        def torch_params(self):
+            return {"transl": torch.zeros(1, 3)}
+
+    def fake_fit_frame(frame, prep, model, cfg, init=None, next_frame=None, zone=None):
+        calls.append((frame, next_frame, zone, init is not None))
+        return _Result(frame)
+
+    monkeypatch.setattr(fitting, "fit_frame", fake_fit_frame)
+    ds = ProxDataset(dataset)
+    names = [F.frame_name(i) for i in (1, 2, 3, 4)]   # good, missing depth, good (colour size), depth size
+    out = list(fit_recording(ds, F.REC_BAD, names, load_config("smplify-d"), model=None, prep=object()))
+    assert [o.status for o in out] == ["fitted", "failed", "fitted", "failed"]
+    (f1, n1, z1, w1), (f3, n3, z3, w3) = calls
+    assert n1 is None and z1 is None and not w1      # frame 2 cannot be loaded: nothing ahead
+    assert n3 is None and not w3                     # neither can frame 4; frame 3 starts cold
+    calls.clear()
+    good = [F.frame_name(i) for i in (1, 3)]         # two frames that load, two indices apart
+    list(fit_recording(ds, F.REC_BAD, good, load_config("smplify-d"), model=None, prep=object()))
+    (f1, n1, z1, _), (f3, n3, z3, w3) = calls
+    assert n1 is f3 and w3 and z3 == ("zone for the frame after", f1.index) and n3 is None

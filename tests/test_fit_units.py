@@ -226,3 +226,68 @@ def test_init_root_does_not_depend_on_the_first_orientation_asked(anny_model):
     _init_params(anny_model, R2, target, base)
     after_another = _init_params(anny_model, R1, target, base)["transl"]
     assert torch.equal(first, after_another)
+
+
+class _CountingProvider:
+    """A free-zone provider that records what it was asked (thread-safe enough for one worker)."""
+
+    def __init__(self, fail=False):
+        self.calls, self.fail = [], fail
+
+    def compute(self, centre, frame, prep, vertices):
+        import threading
+
+        self.calls.append((np.asarray(centre).copy(), frame, threading.current_thread().name))
+        if self.fail:
+            raise RuntimeError("provider failed")
+        return FreeZone(points=np.zeros((1, 3), np.float32), field=None, info={"seconds": 0.01})
+
+
+def test_zone_schedule_reuses_builds_ahead_and_hands_on_to_the_next_frame():
+    from core.fit.zone_schedule import ZoneSchedule
+
+    frame, nxt = object(), object()
+    verts = torch.zeros(10, 3)
+    prov, timings = _CountingProvider(), {"stages": {}}
+    zs = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, frame, None, timings)
+    # the stage before an FZ stage: built ahead at its first outer step, not again while near
+    zs.look_ahead(np.zeros(3), verts, None)
+    zs.look_ahead(np.array([0.02, 0, 0]), verts, None)
+    z1 = zs.zone_for("scene", np.array([0.01, 0, 0]), verts, None)
+    assert len(prov.calls) == 1 and prov.calls[0][2].startswith("fz-freezone")
+    assert "scene_freezone" in timings["background"] and "scene_freezone" not in timings["stages"]
+    assert np.allclose(z1.info["centre"], 0.0)
+    # a carried zone within reuse_within is kept; beyond it a new one is built in the foreground
+    assert zs.zone_for("contact", np.array([0.0, 0.02, 0]), verts, z1) is z1
+    z2 = zs.zone_for("contact", np.array([0.0, 0.1, 0]), verts, z1)
+    assert z2 is not z1 and len(prov.calls) == 2 and "contact_freezone" in timings["stages"]
+    # a zone built ahead around a root the body then left is not used
+    zs.look_ahead(np.array([1.0, 0, 0]), verts, None)
+    zs.zone_for("other", np.array([2.0, 0, 0]), verts, None)
+    assert np.allclose(prov.calls[-1][0], [2.0, 0, 0]) and "other_freezone" in timings["stages"]
+    # the last stage builds the next frame's first zone; only a fit of THAT frame takes it
+    zs.look_ahead(np.array([0.5, 0, 0]), verts, None, next_frame=nxt)
+    handed = zs.close()
+    assert handed is not None and handed.frame is nxt
+    t2 = {"stages": {}}
+    z3 = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, nxt, None, t2, handed=handed).zone_for(
+        "scene", np.array([0.5, 0.01, 0]), verts, None)
+    assert prov.calls[-1][1] is nxt and np.allclose(z3.info["centre"], [0.5, 0, 0]) and "scene_freezone" in t2["background"]
+    other = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, frame, None, {"stages": {}}, handed=handed)
+    assert other.pending is None
+
+
+def test_zone_schedule_without_prefetch_builds_nothing_ahead_and_errors_surface_in_the_foreground():
+    from core.fit.zone_schedule import ZoneSchedule
+
+    verts = torch.zeros(10, 3)
+    prov = _CountingProvider()
+    zs = ZoneSchedule(prov, {"reuse_within": 0.03}, object(), None, {"stages": {}})
+    zs.look_ahead(np.zeros(3), verts, None, next_frame=object())
+    assert zs.close() is None and prov.calls == []
+    bad = _CountingProvider(fail=True)
+    zs = ZoneSchedule(bad, {"reuse_within": 0.03, "prefetch": True}, object(), None, {"stages": {}})
+    zs.look_ahead(np.zeros(3), verts, None)
+    with pytest.raises(RuntimeError, match="provider failed"):  # the worker failed: built again here, and raised
+        zs.zone_for("scene", np.zeros(3), verts, None)
+    assert len(bad.calls) == 2 and not bad.calls[1][2].startswith("fz-freezone")

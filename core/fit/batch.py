@@ -85,18 +85,27 @@ def fit_recording(ds, recording: str, names: list[str], cfg: dict, model, out=No
         prep = prepare_scene(scene, calibration=ds.calibration(), sdf_dim=int(cfg.get("scene", {}).get("sdf_dim", 128)))
     max_gap = int(cfg.get("warm_start", {}).get("max_gap", 10))
     all_frames = ds.frames(recording)
-    prev_params, prev_index = None, None
-    for name in names:
+    skip = (lambda n: out is not None and resume and is_done(out, recording, n))
+    ahead: dict = {}   # name -> Frame or its load error: the next frame is loaded one fit early
+
+    def load(n):
+        try:
+            return ds.load_frame(recording, n, with_color=False)
+        except (FZError, OSError) as exc:
+            return exc
+
+    prev_params, prev_index, zone = None, None, None
+    for k, name in enumerate(names):
         if should_stop is not None and should_stop():
             return
-        if out is not None and resume and is_done(out, recording, name):
+        if skip(name):
             prev_params = _read_params(out, recording, name)
             prev_index = all_frames.index(name)
             yield FrameOutcome(name, "skipped", message="already fitted")
             continue
-        try:
-            frame = ds.load_frame(recording, name, with_color=False)
-        except (FZError, OSError) as exc:
+        frame = ahead.pop(name) if name in ahead else load(name)
+        if isinstance(frame, Exception):
+            exc = frame
             if out is not None:
                 write_failed(out, recording, name, method, f"cannot load the frame: {exc}", ["load_error"])
             prev_params = None
@@ -104,7 +113,18 @@ def fit_recording(ds, recording: str, names: list[str], cfg: dict, model, out=No
             continue
         warm = (warm_start and prev_params is not None and prev_index is not None
                 and 0 < frame.index - prev_index <= max_gap)
-        result = fit_frame(frame, prep, model, cfg, init=prev_params if warm else None)
+        # the frame after this one, if it will warm-start from this fit: its first free zone can
+        # be built during this fit's last stage (``fit_frame(next_frame=)``)
+        nxt = None
+        if warm_start and k + 1 < len(names) and not skip(names[k + 1]):
+            if names[k + 1] not in ahead:
+                ahead[names[k + 1]] = load(names[k + 1])
+            nxt = ahead[names[k + 1]]
+            if isinstance(nxt, Exception) or not 0 < nxt.index - frame.index <= max_gap:
+                nxt = None
+        result = fit_frame(frame, prep, model, cfg, init=prev_params if warm else None, next_frame=nxt,
+                           zone=zone if warm else None)
+        zone = result.next_zone
         if result.status != "ok":
             reason = "nothing to fit (no keypoints and no depth points)" if "failed" in result.flags else "fit failed"
             if out is not None:

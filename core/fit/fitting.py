@@ -25,6 +25,7 @@ from . import init as fit_init
 from .freezone import make_provider
 from .optimizer import run_stage
 from .stages import Energy, make_context
+from .zone_schedule import ZoneSchedule
 
 
 @dataclass
@@ -49,6 +50,7 @@ class FitResult:
     flags: list = field(default_factory=list)
     status: str = "ok"
     stages: list = field(default_factory=list)
+    next_zone: object = field(default=None, repr=False)  # zone_schedule.PendingZone for the next frame
 
     def torch_params(self) -> dict:
         """The parameters as (1, n) torch tensors (e.g. to warm-start the next frame)."""
@@ -100,25 +102,23 @@ def _metrics(prep, frame, verts, ipts) -> dict:
     return m
 
 
-def _run_stage(ctx, frame, prep, model, cfg, st, params, provider, warm, timings, flags):
-    """One stage on ``params`` (modified in place): free zone if weighted, energy, L-BFGS."""
+def _weights_fz(st: dict) -> bool:
+    return float(st.get("weights", {}).get("fz", 0.0)) != 0.0
+
+
+def _run_stage(ctx, model, cfg, st, params, zones, warm, flags, ahead=None):
+    """One stage on ``params`` (modified in place): free zone if weighted (``zones``: the fit's
+    ``ZoneSchedule``), energy, L-BFGS. ``ahead``: None, ``"stage"`` (an FZ stage follows: build
+    its zone ahead) or the next frame of a sequence (this is the last stage: build that frame's)."""
     t0 = time.perf_counter()
     ocfg = cfg["optim"]
     weights = dict(st.get("weights", {}))
     name = st.get("name", "stage")
     zone, ctx.freezone = ctx.freezone, None
-    if float(weights.get("fz", 0.0)) != 0.0:
+    if _weights_fz(st):
         with torch.no_grad():
             out = model(**params)
-        centre = out.joints[0, 0].numpy().astype(np.float64)
-        reuse = float(cfg.get("freezone", {}).get("reuse_within", 0.0))
-        if zone is None or np.linalg.norm(centre - zone.info.get("centre", np.inf)) > reuse:
-            # a new zone around the current root (the previous stage's is kept while the root
-            # stays within ``freezone.reuse_within`` metres of where it was computed)
-            zone = provider.compute(centre, frame, prep, out.vertices[0])
-            zone.info["centre"] = centre
-            timings["stages"][f"{name}_freezone"] = zone.info.get("seconds", 0.0)
-        ctx.freezone = zone
+        ctx.freezone = zones.zone_for(name, out.joints[0, 0].numpy(), out.vertices[0], zone)
         if ctx.freezone.field is None:
             _add(flags, "empty_free_zone")
             ctx.freezone = None
@@ -126,7 +126,14 @@ def _run_stage(ctx, frame, prep, model, cfg, st, params, provider, warm, timings
     frozen = set(cfg.get("warm_start", {}).get("freeze", [])) if warm else set()
     names = [n for n in st.get("optimise", []) if n in params and n not in frozen]
     default_outer = cfg.get("warm_start", {}).get("max_outer", ocfg.get("max_outer", 3)) if warm else ocfg.get("max_outer", 3)
-    rep = run_stage([params[n] for n in names], energy, refresh=energy.refresh,
+    refresh = energy.refresh
+    if ahead is not None:
+        def refresh():
+            energy.refresh()
+            root, verts = energy.last_root_vertices
+            zones.look_ahead(root.numpy(), verts, ctx.freezone if _weights_fz(st) else None,
+                             next_frame=None if isinstance(ahead, str) else ahead)
+    rep = run_stage([params[n] for n in names], energy, refresh=refresh,
                     max_outer=int(st.get("max_outer", default_outer)),
                     max_iter=int(st.get("max_iter", ocfg.get("max_iter", 10))),
                     history=int(ocfg.get("history", 100)), lr=float(ocfg.get("lr", 1.0)),
@@ -150,19 +157,23 @@ def _record(timings, stages_run, st, i, rep, energy, seconds, flags):
 
 
 def fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
-              freezone_provider=None) -> FitResult:
+              freezone_provider=None, next_frame=None, zone=None) -> FitResult:
     """Fit ``model`` to ``frame``: see ``_fit_frame``; runs with ``optim.threads`` torch threads."""
     with torch_threads(int(config.get("optim", {}).get("threads", 1) or 0)):
-        return _fit_frame(frame, scene_prep, model, config, init, freezone_provider)
+        return _fit_frame(frame, scene_prep, model, config, init, freezone_provider, next_frame, zone)
 
 
 def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
-               freezone_provider=None) -> FitResult:
+               freezone_provider=None, next_frame=None, zone=None) -> FitResult:
     """Fit ``model`` to ``frame`` (a ``core.data.Frame``) in the scene of ``scene_prep``.
 
     config: a method config (``config.load_config``). init: (1, n) torch parameters of a previous
     fit to warm-start from (the init stage is skipped and only ``warm_start.stages`` run).
     freezone_provider: a ``FreeZoneProvider`` (default: from the ``[freezone]`` table).
+    next_frame: the frame a sequence fits next, warm-started from this fit: with
+    ``freezone.prefetch`` its first free zone is built in the background during this fit's last
+    stage and returned as ``result.next_zone``, to pass as that fit's ``zone``
+    (``zone_schedule.py``). zone: the ``next_zone`` of the previous frame's fit, or None.
     Never raises on bad data: problems become flags (see the module docstring).
     """
     t_start = time.perf_counter()
@@ -180,6 +191,7 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
     timings["stages"]["prepare"] = time.perf_counter() - t0
     base = model.zero_params(1)
     stages_run = []
+    next_zone = None
     if ctx.keypoints is None and ctx.scan_index is None:
         _add(flags, "failed")
         params, status = base, "failed"
@@ -204,6 +216,7 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
             timings["stages"]["init"] = time.perf_counter() - t0
             stages_run.append({"name": "init", **{k: v for k, v in info.items() if k != "target"}})
         provider = freezone_provider or make_provider(cfg.get("freezone", {}))
+        zones = ZoneSchedule(provider, cfg.get("freezone", {}), frame, scene_prep, timings, handed=zone)
         warm = init is not None and "warm_start" in timings
         stage_list = _stage_list(cfg, warm)
         candidates = stages_run[-1].pop("candidates", []) if stages_run and stages_run[-1]["name"] == "init" else []
@@ -217,13 +230,13 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
             results = []
             for q in candidates:
                 q = {k: v.detach().clone() for k, v in q.items()}
-                rep, energy, dt = _run_stage(ctx, frame, scene_prep, model, cfg, st_race, q, provider, warm, timings, flags)
+                rep, energy, dt = _run_stage(ctx, model, cfg, st_race, q, zones, warm, flags)
                 results.append((rep.losses[-1], q, rep, energy, dt))
             results.sort(key=lambda t: t[0])
             _, params, rep, energy, dt = results[0]
             race_seconds = sum(r[4] for r in results)
             if screen > 0:
-                rep2, energy2, dt2 = _run_stage(ctx, frame, scene_prep, model, cfg, st, params, provider, warm, timings, flags)
+                rep2, energy2, dt2 = _run_stage(ctx, model, cfg, st, params, zones, warm, flags)
                 for r in results:  # the race's cost counts for the stage
                     energy2.evaluations += r[3].evaluations
                     for k, v in r[3].term_seconds.items():
@@ -233,9 +246,16 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
             _record(timings, stages_run, st, i, rep, energy, race_seconds, flags)
             stages_run[-1]["candidate_losses"] = [r[0] for r in results]
             stage_list = stage_list[1:]
-        for i, st in stage_list:
-            rep, energy, dt = _run_stage(ctx, frame, scene_prep, model, cfg, st, params, provider, warm, timings, flags)
-            _record(timings, stages_run, st, i, rep, energy, dt, flags)
+        try:
+            for pos, (i, st) in enumerate(stage_list):
+                if pos + 1 < len(stage_list):
+                    ahead = "stage" if _weights_fz(stage_list[pos + 1][1]) else None
+                else:
+                    ahead = next_frame  # the next frame's first FZ stage starts from this fit's end
+                rep, energy, dt = _run_stage(ctx, model, cfg, st, params, zones, warm, flags, ahead)
+                _record(timings, stages_run, st, i, rep, energy, dt, flags)
+        finally:
+            next_zone = zones.close()
     with torch.no_grad():
         out = model(**params)
         verts = out.vertices[0]
@@ -257,4 +277,5 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
             result.metrics = _metrics(scene_prep, frame, result.vertices, result.internal_points)
     timings["total"] = time.perf_counter() - t_start
     result.timings = timings
+    result.next_zone = next_zone
     return result

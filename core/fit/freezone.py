@@ -178,14 +178,16 @@ def make_provider(cfg: dict) -> FreeZoneProvider:
     ``provider = "geometric"``: ``GeometricFreeZone`` (here). ``provider = "fznet"``: the trained
     network (``core.freezone.provider.FZNetFreeZone``); the table's keys that only the geometric
     zone has (``sdf_margin``, ``carve_margin``, ``stride``, ``reach``) are ignored, so
-    ``--set freezone.provider=fznet`` works on any method config. ``reuse_within`` is the
-    fitter's (how far the root may move before a stage recomputes the zone), not the provider's.
+    ``--set freezone.provider=fznet`` works on any method config. ``reuse_within`` and
+    ``prefetch`` are the fitter's (``zone_schedule.py``: when a zone is computed), not the
+    provider's.
     """
     from ..errors import ParameterError
 
     cfg = dict(cfg or {})
     kind = cfg.pop("provider", "geometric")
     cfg.pop("reuse_within", None)
+    cfg.pop("prefetch", None)
     if kind == "geometric":
         unknown = set(cfg) - GEOMETRIC_KEYS
         if unknown:

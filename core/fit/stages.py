@@ -147,6 +147,7 @@ class Energy:
             out = self.forward()
             v = out.vertices[0]
             n = T.vertex_normals(v, self.faces_t)
+        self.last_root_vertices = (out.joints[0, 0], v)  # for whoever plans ahead (zone_schedule)
         need_vis = any(k in self.w for k in ("s2m", "m2s", "ray"))
         if need_vis:
             scene_rc = self.ctx.prep.raycaster if self.vcfg.get("scene_occlusion", False) else None

@@ -1,0 +1,143 @@
+"""When a fit computes its free zones: once per stage that weights the FZ term, reused while the
+body's root stays put, and built ahead, on the second core, wherever the next one can be seen
+coming.
+
+Rules (config table ``[freezone]``):
+* a stage that weights ``fz`` needs a zone around the current root (the pelvis joint, world
+  frame, metres); it takes a zone it is handed (the previous stage's, or one built ahead) while
+  the root is within ``reuse_within`` metres of that zone's centre, and computes a new one
+  otherwise;
+* ``prefetch = true``: at every outer step of the stage BEFORE an FZ stage, the zone that stage
+  will need is started in a background thread around the current root, unless the one it would
+  get (the current stage's, or one already started) is within ``reuse_within`` of the root.
+  At the outer steps of a frame's LAST stage the same is done for the next frame of a sequence
+  (``fit_frame(..., next_frame=)``), whose first FZ stage starts where this fit ends.
+  numpy, scipy and torch release the GIL for their heavy work, so on two cores a zone built
+  ahead costs the fit no wall time; the reuse rule is the same as for a previous stage's zone.
+
+The zone itself comes from a ``FreeZoneProvider`` (``freezone.py``); nothing here knows how.
+Timings: ``timings["stages"]["<stage>_freezone"]`` for a zone computed in the foreground
+(part of that stage's time), ``timings["background"]["<stage>_freezone"]`` for a zone built
+ahead and used (seconds of the worker thread, overlapped with earlier work).
+"""
+from __future__ import annotations
+
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+_EXECUTOR: ThreadPoolExecutor | None = None
+
+
+def _executor() -> ThreadPoolExecutor:
+    """One worker thread per process, shared by all fits."""
+    global _EXECUTOR
+    if _EXECUTOR is None:
+        _EXECUTOR = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fz-freezone")
+    return _EXECUTOR
+
+
+@dataclass(eq=False)
+class PendingZone:
+    """A zone being built in the background for ``frame`` around ``centre`` (3,) world, metres."""
+
+    future: Future
+    centre: np.ndarray
+    frame: object
+
+    def cancel(self) -> None:
+        self.future.cancel()  # only stops it if it has not started; a started one just finishes
+
+    def wait(self) -> float:
+        """Block until the zone is built (or failed); the seconds waited."""
+        import time
+
+        t0 = time.perf_counter()
+        if not self.future.cancelled():
+            self.future.exception()
+        return time.perf_counter() - t0
+
+    def zone(self):
+        """The zone, or None if building it failed (the caller then builds it in the foreground,
+        where the error, if it happens again, is raised as usual)."""
+        try:
+            return self.future.result()
+        except Exception:
+            return None
+
+
+def _compute(provider, centre, frame, prep, vertices):
+    with torch.no_grad():  # grad mode is per thread: the worker's must be off as well
+        zone = provider.compute(centre, frame, prep, vertices)
+    zone.info["centre"] = centre
+    return zone
+
+
+def _near(centre, other_centre, reuse: float) -> bool:
+    return other_centre is not None and float(np.linalg.norm(centre - other_centre)) <= reuse
+
+
+class ZoneSchedule:
+    """The free zones of one fit of ``frame``. ``cfg``: the ``[freezone]`` table; ``timings``:
+    the fit's; ``handed``: a ``PendingZone`` built by the previous frame's fit (or None)."""
+
+    def __init__(self, provider, cfg: dict, frame, prep, timings: dict, handed: PendingZone | None = None):
+        self.provider, self.frame, self.prep, self.timings = provider, frame, prep, timings
+        self.reuse = float(cfg.get("reuse_within", 0.0))
+        # a provider that sets torch's (process-wide) thread count must not run beside the fit
+        self.ahead_on = bool(cfg.get("prefetch", False)) and not getattr(provider, "threads", None)
+        self.pending = handed if handed is not None and handed.frame is frame else None
+        self.next_frame_zone: PendingZone | None = None
+
+    def _start(self, frame, centre, vertices, old: PendingZone | None) -> PendingZone:
+        if old is not None:
+            old.cancel()
+        fut = _executor().submit(_compute, self.provider, centre, frame, self.prep, vertices.clone())
+        return PendingZone(fut, centre, frame)
+
+    def look_ahead(self, root, vertices, current_zone, next_frame=None) -> None:
+        """Called at every outer step with the body's ``root`` (3,) and ``vertices`` (V, 3) torch:
+        start the zone the next FZ stage will need (``next_frame``: the next frame's first one)
+        unless the zone it would get is within ``reuse_within`` of ``root``."""
+        if not self.ahead_on:
+            return
+        root = np.asarray(root, np.float64).reshape(3)
+        if next_frame is not None:
+            p = self.next_frame_zone
+            if p is None or not _near(root, p.centre, self.reuse):
+                self.next_frame_zone = self._start(next_frame, root, vertices, p)
+            return
+        ref = current_zone.info.get("centre") if current_zone is not None else None
+        if _near(root, ref, self.reuse) or (self.pending is not None and _near(root, self.pending.centre, self.reuse)):
+            return
+        self.pending = self._start(self.frame, root, vertices, self.pending)
+
+    def zone_for(self, name: str, root, vertices, carried):
+        """The zone for stage ``name`` starting with the body's ``root`` (3,) and ``vertices``
+        (V, 3): ``carried`` (the previous stage's, or None) or the one built ahead, if within
+        ``reuse_within`` of the root; otherwise a new one, computed now."""
+        root = np.asarray(root, np.float64).reshape(3)
+        pending, self.pending = self.pending, None
+        if carried is not None and _near(root, carried.info.get("centre"), self.reuse):
+            if pending is not None:
+                pending.cancel()
+            return carried
+        if pending is not None and _near(root, pending.centre, self.reuse):
+            zone = pending.zone()
+            if zone is not None:
+                self.timings.setdefault("background", {})[f"{name}_freezone"] = zone.info.get("seconds", 0.0)
+                return zone
+        elif pending is not None:
+            pending.cancel()
+        zone = _compute(self.provider, root, self.frame, self.prep, vertices)
+        self.timings["stages"][f"{name}_freezone"] = zone.info.get("seconds", 0.0)
+        return zone
+
+    def close(self) -> PendingZone | None:
+        """End of the fit: drop what was built ahead for this frame; return the next frame's."""
+        if self.pending is not None:
+            self.pending.cancel()
+            self.pending = None
+        return self.next_frame_zone
