@@ -1,8 +1,10 @@
 """``fit_frame``: one RGB-D frame -> a fitted body, by the staged optimisation of a method config.
 
 Flow: frame context (keypoints, subsampled scan, TSV) -> initial orientation / translation (or the
-warm start) -> the config's stages, each an ``Energy`` minimised by ``run_stage``; the free zone
-is recomputed at the start of every stage that weights it -> final body, metrics, timings, flags.
+warm start) -> the config's stages, each an ``Energy`` minimised by ``run_stage``; every stage
+that weights the FZ term gets its free zone from the fit's ``ZoneSchedule`` (``zone_schedule.py``:
+reused while the root stays put, built ahead on the second core) -> final body, metrics,
+timings, flags.
 
 Flags (``FitResult.flags``): the frame's own (``no_keypoints``, ``empty_scan``, ...), the scene's
 (``scene_mesh_holes``), and the fit's: ``no_depth`` (fitted to 2D only), ``no_2d`` (fitted to
