@@ -22,6 +22,7 @@ ahead and used (seconds of the worker thread, overlapped with earlier work).
 """
 from __future__ import annotations
 
+import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -52,8 +53,6 @@ class PendingZone:
 
     def wait(self) -> float:
         """Block until the zone is built (or failed); the seconds waited."""
-        import time
-
         t0 = time.perf_counter()
         if not self.future.cancelled():
             self.future.exception()
