@@ -149,7 +149,7 @@ def run_fits(ds, recordings, n_frames, runs, model, progress=print) -> dict:
                 zone[label] = res.next_zone
                 t = res.timings
                 stages = dict(t["stages"])
-                stages.update({f"{k}_background": v for k, v in t.get("background", {}).items()})
+                stages.update({f"{st}_background": v for st, v in t.get("background", {}).items()})
                 if wait > 0.0005:
                     stages["wait_for_next_zone"] = wait
                 record = {"recording": rec, "frame": frame.name, "total": t["total"] + wait, "stages": stages,
