@@ -40,7 +40,7 @@ def _fit_task(data, results, method, recording, sets):
     t0 = time.time()
     ds = ProxDataset(data)
     cfg = load_config(method, sets)
-    method = cfg.get("method", method)
+    method = cfg.method
     out = Path(results) / method
     counts = {"fitted": 0, "failed": 0, "skipped": 0}
     for outcome in fit_recording(ds, recording, ds.frames(recording), cfg, _MODEL, out=out, resume=True):
@@ -52,7 +52,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
     ap.add_argument("--results", required=True)
-    ap.add_argument("--methods", default="smplify-d,prox-d,ours",
+    ap.add_argument("--methods", default="smplify-d,prox-d,fz-tsv",
                     help="method names or config .toml paths (results go to OUT/<the config's method>)")
     ap.add_argument("--recordings", default=None, help="comma separated (default: all)")
     ap.add_argument("--every", type=int, default=1, help="keep every N-th recording")
@@ -65,7 +65,7 @@ def main():
     from core.body import load_body_model
     from core.cli import main as fz
     from core.data import ProxDataset
-    from core.fit.cli import _write_run_json
+    from core.fit.api import write_run_json
     from core.fit.config import load_config
 
     ds = ProxDataset(args.data)
@@ -76,10 +76,10 @@ def main():
     model = load_body_model("anny")
     for m in methods:
         cfg = load_config(m, args.set)
-        out = Path(args.results) / cfg.get("method", m)
+        out = Path(args.results) / cfg.method
         out.mkdir(parents=True, exist_ok=True)
         for r in recs:
-            _write_run_json(out, cfg.get("method", m), cfg, model, argparse.Namespace(data=args.data, recording=r, set=list(args.set)))
+            write_run_json(out, cfg, model, args.data, r, list(args.set))
     bar = tqdm(total=len(tasks), desc="fits", unit="recording")
     totals = {}
     with ProcessPoolExecutor(max_workers=max(1, args.jobs), initializer=_init_worker) as pool:

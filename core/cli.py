@@ -18,27 +18,31 @@ from .errors import FZError
 COMMANDS = {
     "models": (".body.show", "show the body models: sizes, BODY_25 on the rest pose, a picture"),
     "warm": (".body.show", "build the body models' caches (Anny's takes about a minute the first time)"),
+    "synth": (".synth.cli", "write a synthetic PROX-layout dataset with ground truth"),
+    "fit": (".fit.cli", "fit bodies to PROX-layout recordings (smplify-d, prox-d, fz-tsv)"),
+    "eval": (".evaluation.cli", "tables and plots of the paper's metrics over fitted results"),
+    "train": (".freezone.train", "train the free-zone network (FZNet)"),
+    "demo": (".demo", "the whole pipeline on a small embedded synthetic recording"),
 }
 
+# Commands that live outside the shipped engine (``fz bench``: benchmarks/fit_bench.py) are
+# found through this entry-point group of the installed distribution (pyproject.toml), so the
+# engine never imports them: name -> module path.
+PLUGIN_GROUP = "fz.commands"
 
-def _optional_commands():
-    """Commands whose modules exist in this checkout (later issues add more)."""
-    extra = {
-        "synth": (".synth.cli", "write a synthetic PROX-layout dataset with ground truth"),
-        "fit": (".fit.cli", "fit bodies to PROX-layout recordings (smplify-d, prox-d, ours)"),
-        "eval": (".evaluation.cli", "tables and plots of the paper's metrics over fitted results"),
-        "train": (".freezone.train", "train the free-zone network (FZNet)"),
-        "bench": (".bench", "time every fitting stage and term"),
-        "demo": (".demo", "the whole pipeline on a small embedded synthetic recording"),
-    }
+
+def _plugin_commands() -> dict:
+    """Commands registered under ``PLUGIN_GROUP`` whose module can be found (a source checkout
+    has ``benchmarks/``; an installed extension does not)."""
+    from importlib.metadata import entry_points
     from importlib.util import find_spec
 
     found = {}
-    for name, (mod, helptext) in extra.items():
+    for ep in entry_points(group=PLUGIN_GROUP):
         try:
-            if find_spec(mod, __package__) is not None:
-                found[name] = (mod, helptext)
-        except ModuleNotFoundError:
+            if find_spec(ep.value) is not None:
+                found[ep.name] = (ep.value, None)
+        except (ModuleNotFoundError, ValueError):
             pass
     return found
 
@@ -47,10 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fz", description="FZ Fit: 3D bodies from RGB-D frames in scanned rooms, occlusions included.")
     parser.add_argument("-v", "--verbose", action="store_true", help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    commands = {**COMMANDS, **_optional_commands()}
+    commands = {**COMMANDS, **_plugin_commands()}
     for name, (mod, helptext) in commands.items():
-        p = sub.add_parser(name, help=helptext, description=helptext)
         module = importlib.import_module(mod, __package__)
+        if helptext is None:  # a plugin says its one-line help in ``HELP``
+            helptext = getattr(module, "HELP", name)
+        p = sub.add_parser(name, help=helptext, description=helptext)
         register = getattr(module, f"register_{name}", None) or module.register
         register(p)
         p.set_defaults(_module=mod, _name=name)

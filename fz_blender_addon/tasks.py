@@ -13,11 +13,9 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
-THREE_METHODS = ("ours", "prox-d", "smplify-d")
 
 # The preferences' quality presets, as config overrides applied before the user's own.
 QUALITY_OVERRIDES = {
@@ -39,27 +37,13 @@ def parse_overrides(text) -> list[str]:
     return [p.strip() for p in str(text).replace("\n", ";").split(";") if p.strip()]
 
 
-def method_config(method: str, quality: str = "balanced", overrides=()) -> tuple[dict, list[str]]:
-    """(config, skipped keys): ``load_config(method)`` with the quality preset and ``overrides``
-    applied. An override whose top-level table the method does not have (``freezone.dim`` for
-    ``prox-d``) is skipped, so one list of overrides serves every method; any other bad key is
-    an error (``ParameterError``)."""
-    from ..core.errors import ParameterError
-    from ..core.fit.config import load_config, parse_assignment, set_key, validate
+def method_config(method: str, quality: str = "balanced", overrides=()):
+    """``load_config(method)`` with the quality preset, then ``overrides``, applied; a bad key
+    is a ``ParameterError`` naming it. Every method has every table (the defaults of
+    ``core/fit/config_schema.py``), so one list of overrides serves every method."""
+    from ..core.fit.config import load_config
 
-    cfg = load_config(method)
-    skipped = []
-    for text in [*QUALITY_OVERRIDES.get(quality, ()), *parse_overrides(overrides)]:
-        key, value = parse_assignment(text)
-        try:
-            set_key(cfg, key, value)
-        except ParameterError:
-            if key.split(".")[0] not in cfg:
-                skipped.append(key)
-                continue
-            raise
-    validate(cfg)
-    return cfg, skipped
+    return load_config(method, [*QUALITY_OVERRIDES.get(quality, ()), *parse_overrides(overrides)])
 
 
 TICK_S = 2.0  # how often the status bar is refreshed while Anny's cache is being built
@@ -161,7 +145,7 @@ class FitRequest:
     recording: str
     frames: str | None = None
     names: list | None = None
-    methods: tuple = ("ours",)
+    methods: tuple = ("fz-tsv",)
     overrides: tuple = ()
     quality: str = "balanced"
     body_model: str = "anny"
@@ -193,12 +177,11 @@ class FrameFit:
 @dataclass
 class MethodFits:
     method: str
-    config: dict
+    config: object                                # core.fit.config_schema.MethodConfig
     fits: list = field(default_factory=list)      # FrameFit, in the order fitted
     failed: list = field(default_factory=list)    # (frame name, message)
     rig: object = None                            # core.body.rig.BodyRig over ``fits``
     out: str | None = None
-    skipped_overrides: list = field(default_factory=list)
 
 
 @dataclass
@@ -216,14 +199,6 @@ class FitBatch:
     @property
     def fitted(self) -> int:
         return sum(len(m.fits) for m in self.methods.values())
-
-
-def write_run_json(out: Path, method: str, cfg: dict, model, data_root: str, recording: str, overrides) -> None:
-    """``OUT/run.json`` the way ``fz fit`` writes it (``FZError`` when OUT holds another method)."""
-    from ..core.fit import cli as fit_cli
-
-    args = SimpleNamespace(recording=recording, data=str(data_root), set=list(overrides))
-    fit_cli._write_run_json(Path(out), method, cfg, model, args)
 
 
 def _no_person_message(ds, recording: str, name: str, flags) -> str:
@@ -251,8 +226,7 @@ def _read_back(out: Path, recording: str, name: str) -> tuple[dict, dict, float,
         list(rec.get("flags") or [])
 
 
-def _external_outcomes(req: FitRequest, ds, rec: str, names: list, method: str, cfg: dict, skipped: list,
-                       out, progress_at, should_stop):
+def _external_outcomes(req: FitRequest, ds, rec: str, names: list, method: str, out, progress_at, should_stop):
     """Fit ``names`` with ``method`` in the preferences' external engine (``external.run_fit``):
     outcomes like ``fit_recording``'s (``result`` None: the fits are read back from ``out``)."""
     from types import SimpleNamespace as NS
@@ -260,10 +234,9 @@ def _external_outcomes(req: FitRequest, ds, rec: str, names: list, method: str, 
     from . import external
     from ..core import paths
 
-    overrides = [t for t in [*QUALITY_OVERRIDES.get(req.quality, ()), *parse_overrides(req.overrides)]
-                 if t.split("=", 1)[0].strip() not in skipped]
+    overrides = [*QUALITY_OVERRIDES.get(req.quality, ()), *parse_overrides(req.overrides)]
     run = external.ExternalRun(python=req.external_python, data_root=str(ds.root), recording=rec, names=list(names),
-                               method=cfg.get("method", method), out=Path(out), overrides=overrides,
+                               method=method, out=Path(out), overrides=overrides,
                                body_model=req.body_model, model_path=(req.body_model_kwargs or {}).get("model_path"),
                                resume=req.resume, warm_start=req.warm_start)
     for o in external.run_fit(run, cache_dir=paths.cache_dir(), progress=progress_at, should_stop=should_stop):
@@ -297,21 +270,23 @@ def fit_work(req: FitRequest):
         import torch
 
         from ..core.body.rig import build_rig
-        from ..core.errors import FitError
-        from ..core.fit.batch import fit_recording
+        from ..core.errors import FitError, ParameterError
+        from ..core.fit.api import FitRequest as EngineRequest
+        from ..core.fit.api import fit_run, open_run
         from ..core.fit.scene_prep import prepare_scene
 
         ds = _dataset(req.data_root)
         rec = req.recording.strip() if req.recording else ""
         if not rec:
-            from ..core.errors import ParameterError
-
             raise ParameterError("set the recording in the FZ Fit panel")
-        ds.recording_dir(rec)
+        overrides = [*QUALITY_OVERRIDES.get(req.quality, ()), *parse_overrides(req.overrides)]
+        runs = [open_run(EngineRequest(data=str(ds.root), recording=rec, method=m, frames=req.frames, names=req.names,
+                                       out=str(_method_out(req, m)) if _method_out(req, m) else None,
+                                       resume=req.resume, overwrite=req.overwrite, overrides=overrides,
+                                       warm_start=req.warm_start), dataset=ds)
+                for m in req.methods]
         all_names = ds.frames(rec)
-        names = list(req.names) if req.names else ds.select(rec, req.frames)
-        if req.names:
-            ds.select(rec, ",".join(names))  # unknown names -> ParameterError
+        names = runs[0].names
         scene_name = ds.scene_name(rec)
         total = len(names) * len(req.methods)
         external = bool(req.external_python and req.external_python.strip())
@@ -332,14 +307,13 @@ def fit_work(req: FitRequest):
         index_of = {n: i for i, n in enumerate(all_names)}
         scratch = []  # temporary results folders of external fits
         try:
-            for method in req.methods:
-                cfg, skipped = method_config(method, req.quality, req.overrides)
-                mf = MethodFits(method, cfg, skipped_overrides=skipped)
+            for method, run in zip(req.methods, runs):
+                mf = MethodFits(method, run.config)
                 batch.methods[method] = mf
                 if should_stop():
                     batch.cancelled = True
                     break
-                out = _method_out(req, method)
+                out = run.out
                 if external:
                     if out is None:
                         out = Path(tempfile.mkdtemp(prefix="fz_fit_external_"))
@@ -347,22 +321,15 @@ def fit_work(req: FitRequest):
                     else:
                         mf.out = str(out)
                     base = done
-                    outcomes = _external_outcomes(req, ds, rec, names, method, cfg, skipped, out,
+                    outcomes = _external_outcomes(req, ds, rec, names, method, out,
                                                   lambda n, text, base=base: progress(base + n, total, text),
                                                   should_stop)
                 else:
                     progress(done, total, f"{method}: preparing the scene")
-                    prep = prepare_scene(scene, calibration=ds.calibration(),
-                                         sdf_dim=int(cfg.get("scene", {}).get("sdf_dim", 128)))
-                    if out is not None:
-                        out.mkdir(parents=True, exist_ok=True)
-                        write_run_json(out, cfg.get("method", method), cfg, model, str(ds.root), rec,
-                                       [*QUALITY_OVERRIDES.get(req.quality, ()), *parse_overrides(req.overrides)])
-                        mf.out = str(out)
-                    progress(done, total, f"{method}: fitting {names[0]}")
-                    outcomes = fit_recording(ds, rec, names, cfg, model, out=out,
-                                             resume=req.resume and out is not None, overwrite=req.overwrite,
-                                             warm_start=req.warm_start, prep=prep, should_stop=should_stop)
+                    prep = prepare_scene(scene, calibration=ds.calibration(), sdf_dim=run.config.scene.sdf_dim)
+                    mf.out = str(out) if out is not None else None
+                    outcomes = (e.outcome for e in fit_run(run, model, prep=prep, should_stop=should_stop)
+                                if e.outcome is not None)
                 for outcome in outcomes:
                     done += 1
                     idx = index_of[outcome.name]
@@ -414,7 +381,7 @@ class RegionsRequest:
     data_root: str
     recording: str
     frame: str
-    method: str = "ours"
+    method: str = "fz-tsv"
     overrides: tuple = ()
     quality: str = "balanced"
     body_model: str = "anny"
@@ -444,7 +411,7 @@ def regions_work(req: RegionsRequest):
         import torch
 
         from ..core.errors import FitError, FZError
-        from ..core.fit.freezone import make_provider
+        from ..core.freezone.geometric import make_provider
         from ..core.fit.scene_prep import prepare_scene
         from ..core.fit.shadow_volume import truncated_shadow_volume
 
@@ -453,12 +420,12 @@ def regions_work(req: RegionsRequest):
         progress(0, 4, "loading the frame")
         frame = ds.load_frame(req.recording, req.frame, with_color=False)
         scene = ds.load_scene(ds.scene_name(req.recording))
-        cfg, _ = method_config(req.method, req.quality, req.overrides)
-        ours = cfg if ("freezone" in cfg and cfg.get("tsv", {}).get("use")) else method_config("ours", req.quality, req.overrides)[0]
-        fz_cfg = cfg.get("freezone") or ours.get("freezone", {})
-        tsv_cfg = cfg["tsv"] if cfg.get("tsv", {}).get("use") else ours.get("tsv", {})
+        cfg = method_config(req.method, req.quality, req.overrides)
+        # a method without the TSV (smplify-d, prox-d) shows the paper method's regions
+        shown = cfg if cfg.tsv.use else method_config("fz-tsv", req.quality, req.overrides)
+        fz_cfg, tsv_cfg = shown.freezone, shown.tsv
         progress(1, 4, "preparing the scene")
-        prep = prepare_scene(scene, calibration=ds.calibration(), sdf_dim=int(cfg.get("scene", {}).get("sdf_dim", 128)))
+        prep = prepare_scene(scene, calibration=ds.calibration(), sdf_dim=cfg.scene.sdf_dim)
         scan = np.asarray(frame.scan_world, np.float64).reshape(-1, 3)
         warnings = []
         vertices = None
@@ -479,23 +446,21 @@ def regions_work(req: RegionsRequest):
             return Regions(req.recording, req.frame, frame.index, centre, source, np.zeros((0, 3), np.float32),
                            np.zeros((0, 3), np.float32), warnings=["cancelled"])
         progress(2, 4, "free zone")
-        provider = make_provider(dict(fz_cfg))
+        provider = make_provider(fz_cfg)
         zone = provider.compute(centre, frame, prep, vertices)
         progress(3, 4, "shadow volume")
         tsv = np.zeros((0, 3), np.float32)
         if len(scan):
             try:
                 tsv = truncated_shadow_volume(scan, prep.camera.center_world, None, None,
-                                              n_points=int(tsv_cfg.get("n_points", 1024)),
-                                              max_len=float(tsv_cfg.get("max_len", 0.1)),
-                                              step=float(tsv_cfg.get("step", 0.01)),
-                                              rng=int(cfg.get("seed", 0)), raycaster=prep.raycaster)
+                                              n_points=tsv_cfg.n_points, max_len=tsv_cfg.max_len,
+                                              step=tsv_cfg.step, rng=cfg.seed, raycaster=prep.raycaster)
             except FitError as e:
                 warnings.append(f"no shadow volume: {e}")
         else:
             warnings.append(f"no shadow volume: frame {req.frame} has an empty scan")
         info = {"free_zone": dict(zone.info), "provider": type(provider).__name__,
-                "grid_spacing": float(fz_cfg.get("size", 2.0)) / max(int(fz_cfg.get("dim", 64)) - 1, 1)}
+                "grid_spacing": fz_cfg.size / max(fz_cfg.dim - 1, 1)}
         progress(4, 4, "done")
         return Regions(req.recording, req.frame, frame.index, np.asarray(centre, np.float64),
                        source, np.asarray(zone.points, np.float32).reshape(-1, 3), np.asarray(tsv, np.float32).reshape(-1, 3),

@@ -102,8 +102,6 @@ def build_fits(operator, context, batch, collection_name: str, offset: float = 0
     for method, mf in batch.methods.items():
         for name, msg in mf.failed:
             operator.report({"WARNING"}, f"{method}: skipped {msg}")
-        if mf.skipped_overrides:
-            operator.report({"INFO"}, f"{method}: overrides not used by this method: {', '.join(mf.skipped_overrides)}")
     return [body for _, body in made]
 
 
@@ -195,11 +193,11 @@ class FZ_OT_compare_methods(_FitOperator, bpy.types.Operator):
                           description="Frame to fit (a name or an index); empty: the one at the current frame")
 
     def make_job(self, context):
-        from ..fz_blender_addon.tasks import THREE_METHODS
+        from ..core.fit.config import COMPARED
 
         _props, _ds, rec, name = common.frame_target(context, self.frame)
         self._frame_name = name
-        return f"Compare methods on {rec} {name}", self._fit_work(context, names=[name], methods=THREE_METHODS)
+        return f"Compare methods on {rec} {name}", self._fit_work(context, names=[name], methods=COMPARED)
 
     def finish(self, context, batch):
         if batch.fitted == 0:

@@ -24,7 +24,7 @@ LAST: dict = {}  # the last figure's FigureResult fields (path, boxes, coverage)
 
 def figure_bodies(scene, recording: str, frame_number: int, active=None) -> list:
     """[(method, body)] with a fit at ``frame_number``: one per method, in the methods' order."""
-    from ..fz_blender_addon.tasks import THREE_METHODS
+    from ..core.fit.config import COMPARED
 
     found: dict = {}
     for body in rig_builder.bodies(scene, recording):
@@ -33,7 +33,7 @@ def figure_bodies(scene, recording: str, frame_number: int, active=None) -> list
         found.setdefault(body.get("fz_method", "?"), []).append(body)
     active = rig_builder.body_of(active)
     out = []
-    order = [m for m in THREE_METHODS if m in found] + sorted(m for m in found if m not in THREE_METHODS)
+    order = [m for m in COMPARED if m in found] + sorted(m for m in found if m not in COMPARED)
     for m in order:
         cands = found[m]
         out.append((m, active if active in cands else cands[-1]))

@@ -67,7 +67,7 @@ def test_bad_arguments(dataset, tmp_path):
     assert _fit(dataset, tmp_path / "x", "--frames", "99") == 1
     assert _fit(dataset, tmp_path / "x", method="nope") == 1
     assert main(["fit", "--data", str(dataset), "--recording", F.REC_GOOD, "--method", "ours", "--out",
-                 str(tmp_path / "y"), "--set", "stages.0.weights.bogus=1"]) == 1
+                 str(tmp_path / "y"), "--set", "stages.body.weights.bogus=1"]) == 1
 
 
 def test_fit_recording_hands_each_fit_the_frame_that_comes_next(dataset, monkeypatch):
@@ -87,7 +87,6 @@ def test_fit_recording_hands_each_fit_the_frame_that_comes_next(dataset, monkeyp
         status, flags, timings, stages, metrics = "ok", [], {}, [], {}
 
         def __init__(self, frame):
-            self.next_zone = ("zone for the frame after", frame.index)
             self.params = {"transl": np.zeros((1, 3), np.float32)}
 
         def torch_params(self):
@@ -95,9 +94,9 @@ def test_fit_recording_hands_each_fit_the_frame_that_comes_next(dataset, monkeyp
 
     def fake_fit_frame(frame, prep, model, cfg, init=None, next_frame=None, zone=None):
         calls.append((frame, next_frame, zone, init is not None))
-        return _Result(frame)
+        return _Result(frame), ("zone for the frame after", frame.index)
 
-    monkeypatch.setattr(fitting, "fit_frame", fake_fit_frame)
+    monkeypatch.setattr(fitting, "fit_frame_in_sequence", fake_fit_frame)
     ds = ProxDataset(dataset)
     names = [F.frame_name(i) for i in (1, 2, 3, 4)]   # good, missing depth, good (colour size), depth size
     out = list(fit_recording(ds, F.REC_BAD, names, load_config("smplify-d"), model=None, prep=object()))

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from core.fit import synthetic as S
+from core.synth import tiny_scenes as S
 from core.fit.config import load_config
-from core.fit.fitting import fit_frame
+from core.fit.fitting import fit_frame, fit_frame_in_sequence
 from core.fit.scene_prep import prepare_scene
 from core.metrics import v2v
 
@@ -47,10 +47,10 @@ def test_ours_recovers_a_known_body_behind_a_table(setup):
     assert err < 40.0, err
     for k in ("pm", "pm_sq", "nc", "vnc"):
         assert np.isfinite(res.metrics[k])
-    assert {"fz", "tsv", "contact"} <= set(res.timings["terms"])
+    assert {"fz", "sv2m", "m2sv", "contact"} <= set(res.timings["terms"])
     assert res.internal_points.shape == (len(m.volume_pairs) * 8, 3)
     # warm start from the fit: only the warm-start stages run, the answer stays put
-    warm = fit_frame(frame, prep, m, load_config("ours", FAST + ["warm_start.stages=[4]", "warm_start.max_outer=1"]),
+    warm = fit_frame(frame, prep, m, load_config("ours", FAST + ['warm_start.stages=["contact"]', "warm_start.max_outer=1"]),
                      init=res.torch_params())
     assert "init" not in warm.timings["stages"] and warm.timings.get("warm_start")
     assert v2v(warm.vertices, gt["vertices_world"]) < err + 10.0
@@ -59,7 +59,7 @@ def test_ours_recovers_a_known_body_behind_a_table(setup):
 def test_flip_test_on_a_side_view_keeps_the_better_orientation(setup):
     from core.fit import init as I
     from core.fit.fitting import _compute_tsv
-    from core.fit.stages import make_context
+    from core.fit.energy import make_context
 
     m, scene, cam, prep, _, _ = setup
     side = S.standing_params(m, orient=(1.2092, 1.2092, 1.2092))  # canonical -> world, facing +x
@@ -143,14 +143,40 @@ def test_a_sequence_builds_the_next_frames_free_zone_during_the_last_stage(setup
     m, scene, cam, prep, frame, gt = setup
     cfg = load_config("ours", FAST + ["optim.max_outer=1", "warm_start.max_outer=1", "freezone.reuse_within=10.0"])
     nxt = _copy_frame(frame, index=frame.index + 1)
-    first = fit_frame(frame, prep, m, cfg, next_frame=nxt)
-    assert first.next_zone is not None and first.next_zone.frame is nxt
+    first, zone = fit_frame_in_sequence(frame, prep, m, cfg, next_frame=nxt)
+    assert zone is not None and zone.frame is nxt
     # the next fit takes it for its first FZ stage (the root is within reuse_within of its centre)
-    warm = fit_frame(nxt, prep, m, cfg, init=first.torch_params(), zone=first.next_zone)
+    warm, _ = fit_frame_in_sequence(nxt, prep, m, cfg, init=first.torch_params(), zone=zone)
     assert "scene_freezone" in warm.timings["background"] and "scene_freezone" not in warm.timings["stages"]
     # a fit of another frame ignores it; without prefetch nothing is built ahead
-    other = fit_frame(frame, prep, m, cfg, init=first.torch_params(), zone=first.next_zone)
+    other, _ = fit_frame_in_sequence(frame, prep, m, cfg, init=first.torch_params(), zone=zone)
     assert "scene_freezone" in other.timings["stages"]
-    off = fit_frame(frame, prep, m, load_config("ours", FAST + ["optim.max_outer=1", "freezone.prefetch=false"]),
-                    next_frame=nxt)
-    assert off.next_zone is None and "background" not in off.timings
+    off, off_zone = fit_frame_in_sequence(frame, prep, m, load_config("ours", FAST + ["optim.max_outer=1",
+                                                                                      "freezone.prefetch=false"]),
+                                          next_frame=nxt)
+    assert off_zone is None and "background" not in off.timings
+    # a method without an FZ term never builds a zone, prefetch or not
+    _, none = fit_frame_in_sequence(frame, prep, m, load_config("prox-d", FAST + ["optim.max_outer=1"]), next_frame=nxt)
+    assert none is None
+
+
+def test_a_toy_term_takes_one_function_and_one_config_line(setup):
+    """A term registered in a test and weighted by one override: the fit obeys it."""
+    from core.errors import ParameterError
+    from core.fit.term_registry import register_term, unregister_term
+
+    m, scene, cam, prep, frame, gt = setup
+    lift = float(gt["joints_world"][0, 2]) + 0.5
+
+    @register_term("toy_lift")
+    def toy_lift(ev):  # squared distance of the root joint's height from ``lift`` metres, m^2
+        return (ev.joints[0, 2] - lift) ** 2
+
+    try:
+        res = fit_frame(frame, prep, m, load_config("smplify-d", FAST + ["stages.*.weights.toy_lift=1e7"]))
+        assert "toy_lift" in res.timings["terms"]
+        assert float(res.joints[0, 2]) == pytest.approx(lift, abs=0.05)
+    finally:
+        unregister_term("toy_lift")
+    with pytest.raises(ParameterError, match="unknown term"):
+        load_config("smplify-d", ["stages.body.weights.toy_lift=1.0"])

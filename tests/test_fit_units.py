@@ -10,8 +10,8 @@ from scipy.spatial.transform import Rotation
 from core.errors import ParameterError
 from core.fit import terms as T
 from core.fit.camera import Camera
-from core.fit.config import METHODS, load_config, parse_assignment, set_key
-from core.fit.freezone import FreeZone, GeometricFreeZone, depth_map
+from core.fit.config_schema import FreeZoneConfig
+from core.freezone.geometric import FreeZone, GeometricFreeZone, depth_map
 from core.fit.optimizer import run_stage
 from core.geometry.nearest import NearestIndex, distance_field
 from core.geometry.sdf import compute_scene_sdf
@@ -50,35 +50,6 @@ def test_camera_from_calibration_reads_colour_intrinsics():
         cam = Camera.from_calibration(load_calibration(Path(d) / "calibration"), F.CAM2WORLD)
     assert (cam.fx, cam.fy, cam.cx, cam.cy) == (1060.0, 1058.0, 958.0, 541.0)
     assert Camera.prox_default(np.eye(4)).fx == pytest.approx(1060.53)
-
-
-# -- config ------------------------------------------------------------------------------------
-def test_every_method_config_loads_and_ablations_override_ours():
-    cfgs = {m: load_config(m) for m in METHODS}
-    assert len(cfgs["smplify-d"]["stages"]) == 3 and len(cfgs["ours"]["stages"]) == 5
-    assert all("sdf" not in s["weights"] for s in cfgs["ours"]["stages"])
-    assert all(s["weights"].get("fz", 0) == 0 for s in cfgs["ours-no-fz"]["stages"])
-    assert any(s["weights"].get("fz", 0) > 0 for s in cfgs["ours"]["stages"])
-    assert cfgs["ours-no-tsv"]["tsv"]["use"] is False
-    assert cfgs["ours-no-vm"]["terms"]["volume"] is False and cfgs["ours"]["terms"]["volume"] is True
-    assert cfgs["ours-no-fz"]["method"] == "ours-no-fz"
-
-
-def test_command_line_overrides():
-    cfg = load_config("ours", ["stages.3.weights.sv2m=200", "optim.max_iter=3", "init.depth_target=scan"])
-    assert cfg["stages"][3]["weights"]["sv2m"] == 200 and cfg["optim"]["max_iter"] == 3
-    assert cfg["init"]["depth_target"] == "scan"
-    assert parse_assignment("a.b=[1, 2]") == ("a.b", [1, 2])
-    set_key(cfg, "stages.*.max_iter", 2)
-    assert all(s["max_iter"] == 2 for s in cfg["stages"])
-    with pytest.raises(ParameterError):
-        load_config("ours", ["nosuch.table.x=1"])
-    with pytest.raises(ParameterError):
-        load_config("ours", ["stages.3.weights.bogus=1"])
-    with pytest.raises(ParameterError):
-        load_config("no-such-method")
-    with pytest.raises(ParameterError):
-        parse_assignment("novalue")
 
 
 # -- terms -------------------------------------------------------------------------------------
@@ -129,9 +100,10 @@ def test_keypoint_and_tsv_terms_vanish_at_the_truth():
     shifted = kp[:, :2] + torch.tensor([3.0, 4.0])
     assert float(T.keypoints_2d(shifted, kp, w)) == pytest.approx(21 / 25 * T.gm(torch.tensor(25.0), 100.0).item(), rel=1e-5)
     pts = torch.rand(50, 3)
-    sv, ms = T.tsv_two_sided(pts, pts.clone(), 0.1)
+    sv, ms = T.tsv_to_body(pts, pts.clone(), 0.1), T.body_to_tsv(pts, pts.clone(), 0.1)
     assert float(sv) == 0.0 and float(ms) == 0.0
-    sv, ms = T.tsv_two_sided(pts + torch.tensor([0.0, 0.0, 5.0]), pts, 0.1)
+    far = pts + torch.tensor([0.0, 0.0, 5.0])
+    sv, ms = T.tsv_to_body(far, pts, 0.1), T.body_to_tsv(far, pts, 0.1)
     assert float(sv) == pytest.approx(0.01, rel=1e-2) and float(ms) == pytest.approx(0.01, rel=1e-2)
 
 
@@ -158,7 +130,7 @@ def test_geometric_free_zone_excludes_furniture_floor_and_seen_empty_space():
 
     from core.data.types import Frame
     from core.fit.scene_prep import prepare_scene
-    from core.fit.synthetic import box_mesh, default_camera
+    from core.synth.tiny_scenes import box_mesh, default_camera
     from core.data.types import Scene
 
     cam = default_camera()
@@ -249,7 +221,7 @@ def test_zone_schedule_reuses_builds_ahead_and_hands_on_to_the_next_frame():
     frame, nxt = object(), object()
     verts = torch.zeros(10, 3)
     prov, timings = _CountingProvider(), {"stages": {}}
-    zs = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, frame, None, timings)
+    zs = ZoneSchedule(prov, FreeZoneConfig(reuse_within=0.03, prefetch=True), frame, None, timings)
     # the stage before an FZ stage: built ahead at its first outer step, not again while near
     zs.look_ahead(np.zeros(3), verts, None)
     zs.look_ahead(np.array([0.02, 0, 0]), verts, None)
@@ -270,10 +242,10 @@ def test_zone_schedule_reuses_builds_ahead_and_hands_on_to_the_next_frame():
     handed = zs.close()
     assert handed is not None and handed.frame is nxt
     t2 = {"stages": {}}
-    z3 = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, nxt, None, t2, handed=handed).zone_for(
+    z3 = ZoneSchedule(prov, FreeZoneConfig(reuse_within=0.03, prefetch=True), nxt, None, t2, handed=handed).zone_for(
         "scene", np.array([0.5, 0.01, 0]), verts, None)
     assert prov.calls[-1][1] is nxt and np.allclose(z3.info["centre"], [0.5, 0, 0]) and "scene_freezone" in t2["background"]
-    other = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, frame, None, {"stages": {}}, handed=handed)
+    other = ZoneSchedule(prov, FreeZoneConfig(reuse_within=0.03, prefetch=True), frame, None, {"stages": {}}, handed=handed)
     assert other.pending is None
 
 
@@ -282,11 +254,11 @@ def test_zone_schedule_without_prefetch_builds_nothing_ahead_and_errors_surface_
 
     verts = torch.zeros(10, 3)
     prov = _CountingProvider()
-    zs = ZoneSchedule(prov, {"reuse_within": 0.03}, object(), None, {"stages": {}})
+    zs = ZoneSchedule(prov, FreeZoneConfig(reuse_within=0.03, prefetch=False), object(), None, {"stages": {}})
     zs.look_ahead(np.zeros(3), verts, None, next_frame=object())
     assert zs.close() is None and prov.calls == []
     bad = _CountingProvider(fail=True)
-    zs = ZoneSchedule(bad, {"reuse_within": 0.03, "prefetch": True}, object(), None, {"stages": {}})
+    zs = ZoneSchedule(bad, FreeZoneConfig(reuse_within=0.03, prefetch=True), object(), None, {"stages": {}})
     zs.look_ahead(np.zeros(3), verts, None)
     with pytest.raises(RuntimeError, match="provider failed"):  # the worker failed: built again here, and raised
         zs.zone_for("scene", np.zeros(3), verts, None)

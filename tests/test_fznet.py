@@ -197,7 +197,7 @@ def test_shipped_weights_free_zone_contains_the_body(held_out_frame, shipped_zon
 
 
 def test_provider_returns_fit_freezone(held_out_frame, shipped_zone):
-    from core.fit.freezone import FreeZone
+    from core.freezone.geometric import FreeZone
     from core.geometry.nearest import distance_field
 
     frame, prep, gt = held_out_frame

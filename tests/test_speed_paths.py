@@ -90,21 +90,22 @@ def test_anny_rest_cache_gives_the_same_body(anny_model):
 
 def test_free_zone_provider_by_config():
     from core.errors import ParameterError
-    from core.fit.freezone import GeometricFreeZone, make_provider
+    from core.freezone.geometric import GeometricFreeZone, make_provider
     from core.freezone.provider import FZNetFreeZone
 
-    cfg = {"provider": "geometric", "dim": 32, "size": 2.0, "sdf_margin": 0.02, "reach": 0.4}
-    assert isinstance(make_provider(cfg), GeometricFreeZone)
-    fzn = make_provider({**cfg, "provider": "fznet"})  # the geometric-only keys are ignored
-    assert isinstance(fzn, FZNetFreeZone) and fzn.dim == 32
-    with pytest.raises(ParameterError, match="not available"):
-        make_provider({"provider": "magic"})
-    with pytest.raises(ParameterError, match="unknown"):
-        make_provider({"provider": "geometric", "colour": 1})
+    from core.fit.config import load_config
+
+    cfg = load_config("fz-tsv", ["freezone.dim=32"]).freezone
+    geo = make_provider(cfg)
+    assert isinstance(geo, GeometricFreeZone) and geo.dim == 32 and geo.reach == cfg.reach
+    fzn = make_provider(load_config("fz-tsv-fznet", ["freezone.dim=32"]).freezone)  # geometric-only keys unused
+    assert isinstance(fzn, FZNetFreeZone) and fzn.dim == 32 and fzn.floor_margin == cfg.floor_margin
+    with pytest.raises(ParameterError, match="freezone.provider"):
+        load_config("fz-tsv", ["freezone.provider=magic"])
 
 
 FAST = ["optim.max_iter=3", "optim.max_outer=1", "init.max_iter=4", "init.always_flip=false",
-        "init.yaw_sweep_deg=180.0", "stages.0.max_iter=3"]
+        "init.yaw_sweep_deg=180.0", "stages.body.max_iter=3"]
 
 
 def test_fz_bench_writes_its_report(tmp_path, anny_model):
@@ -126,12 +127,12 @@ def test_fz_bench_writes_its_report(tmp_path, anny_model):
                     "How the time grows", "Scene preparation"):
         assert heading in md, heading
     info = json.loads((out / "bench.json").read_text())
-    assert set(info["summary"]) == {"prox-d", "ours", "ours [exact]"}
-    ours = info["summary"]["ours"]
-    first = info["fits"]["ours"]["cold"][0]
+    assert set(info["summary"]) == {"prox-d", "fz-tsv", "fz-tsv [exact]"}
+    ours = info["summary"]["fz-tsv"]
+    first = info["fits"]["fz-tsv"]["cold"][0]
     # the second frame is warm-started from the first unless that one diverged (as batches do)
     assert ours["cold"]["n"] + ours.get("warm", {}).get("n", 0) == 2
     assert ("diverged" in first["flags"]) == (ours["cold"]["n"] == 2)
     assert ours["cold"]["total"] > 0 and ours["peak_mb"] > 0 and "v2v" in ours["cold"]
-    assert "ours / PROX-D (cold)" in info["ratios"]
+    assert "fz-tsv / PROX-D (cold)" in info["ratios"]
     assert (out / "bench_scaling.png").stat().st_size > 1000

@@ -63,6 +63,7 @@ class BodyModel(torch.nn.Module):
     Attributes:
         name: ``"anny"`` or ``"smplx"``.
         faces: (F, 3) int64 triangle indices.
+        num_vertices: V, the rows of ``BodyOutput.vertices`` (a vertex may belong to no face).
         num_betas: number of shape coefficients.
         body_joint_names: names of the optimisable body joints, in ``body_pose`` order.
         joint_names: names of the rows of ``BodyOutput.joints``.
@@ -71,6 +72,7 @@ class BodyModel(torch.nn.Module):
 
     name: str = "abstract"
     num_betas: int = 0
+    num_vertices: int = 0
     body_joint_names: list[str] = []
     joint_names: list[str] = []
 

@@ -11,8 +11,11 @@ import math
 
 import numpy as np
 
-METHOD_ORDER = ("smplify-d", "prox-d", "ours", "ours-no-fz", "ours-no-tsv", "ours-no-vm", "ours-fznet", "ours-before")
-ABLATIONS = ("ours", "ours-no-fz", "ours-no-tsv", "ours-no-vm", "ours-fznet", "ours-before")
+from ..fit.config import ALIASES, METHODS
+
+# Results written before the method had its descriptive id still carry the old names.
+METHOD_ORDER = (*METHODS, "fz-tsv-before", *ALIASES, "ours-before")
+ABLATIONS = tuple(m for m in METHOD_ORDER if m.startswith(("fz-tsv", "ours")))
 METRIC_COLS = [("jpe", "JPE (mm)", 1.0), ("v2v", "V2V (mm)", 1.0), ("pa_jpe", "p.JPE (mm)", 1.0),
                ("pa_v2v", "p.V2V (mm)", 1.0), ("pm", "PM (mm)", 1.0), ("pm_sq", "PM (1e-3 m^2)", 1.0),
                ("nc", "NC (%)", 100.0), ("vnc", "VNC (%)", 100.0)]

@@ -76,14 +76,14 @@ def fit_recording(ds, recording: str, names: list[str], cfg: dict, model, out=No
     """
     from ..data import is_done, write_fit
     from ..errors import FitError, FZError
-    from .fitting import fit_frame
+    from .fitting import fit_frame_in_sequence
     from .scene_prep import prepare_scene
 
-    method = cfg.get("method", "?")
+    method = cfg.method
     if prep is None:
         scene = ds.load_scene(ds.scene_name(recording))
-        prep = prepare_scene(scene, calibration=ds.calibration(), sdf_dim=int(cfg.get("scene", {}).get("sdf_dim", 128)))
-    max_gap = int(cfg.get("warm_start", {}).get("max_gap", 10))
+        prep = prepare_scene(scene, calibration=ds.calibration(), sdf_dim=cfg.scene.sdf_dim)
+    max_gap = cfg.warm_start.max_gap
     all_frames = ds.frames(recording)
     skip = (lambda n: out is not None and resume and is_done(out, recording, n))
     ahead: dict = {}   # name -> Frame or its load error: the next frame is loaded one fit early
@@ -114,7 +114,7 @@ def fit_recording(ds, recording: str, names: list[str], cfg: dict, model, out=No
         warm = (warm_start and prev_params is not None and prev_index is not None
                 and 0 < frame.index - prev_index <= max_gap)
         # the frame after this one, if it will warm-start from this fit: its first free zone can
-        # be built during this fit's last stage (``fit_frame(next_frame=)``)
+        # be built during this fit's last stage (``fit_frame_in_sequence(next_frame=)``)
         nxt = None
         if warm_start and k + 1 < len(names) and not skip(names[k + 1]):
             if names[k + 1] not in ahead:
@@ -122,9 +122,8 @@ def fit_recording(ds, recording: str, names: list[str], cfg: dict, model, out=No
             nxt = ahead[names[k + 1]]
             if isinstance(nxt, Exception) or not 0 < nxt.index - frame.index <= max_gap:
                 nxt = None
-        result = fit_frame(frame, prep, model, cfg, init=prev_params if warm else None, next_frame=nxt,
-                           zone=zone if warm else None)
-        zone = result.next_zone
+        result, zone = fit_frame_in_sequence(frame, prep, model, cfg, init=prev_params if warm else None,
+                                             next_frame=nxt, zone=zone if warm else None)
         if result.status != "ok":
             reason = "nothing to fit (no keypoints and no depth points)" if "failed" in result.flags else "fit failed"
             if out is not None:

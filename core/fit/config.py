@@ -1,30 +1,45 @@
-"""Method configurations: one readable TOML file per method in ``core/fit/configs/``.
+"""Method config files: ``core/fit/configs/<method>.toml`` -> a checked ``MethodConfig``.
 
-A config is a nested dict (see ``configs/ours.toml`` for every key, documented there). A file may
-start from another with ``base = "<method>"`` and change it with a ``[set]`` table of dotted keys
-(``"stages.*.weights.fz" = 0.0``; ``*`` means every element of a list), which is how the ablations
-are written. The command line changes a loaded config the same way:
-``--set stages.3.weights.sv2m=200`` (values are TOML literals: numbers, true/false, "strings",
-[lists]; a bare word is taken as a string).
+A file sets what differs from the defaults of ``config_schema.py``. It may start from another method
+with ``base = "<method>"`` (tables merge key by key; a stage the base has is changed, a new one
+is appended) and change single keys with a ``[set]`` table of dotted keys, which is how the
+ablations are written (``"stages.*.weights.fz" = 0.0``; ``*`` means every stage). The command
+line changes a loaded config the same way: ``--set stages.scene.weights.fz=1e5`` (values are
+TOML literals: numbers, true/false, "strings", [lists]; a bare word is taken as a string).
+Unknown keys, wrong types and values out of range are errors that name the key.
 """
 from __future__ import annotations
 
 import copy
+import dataclasses
 import tomllib
+import typing
 from pathlib import Path
 
 from ..errors import InputFileError, ParameterError
+from .config_schema import MethodConfig, StageConfig, build, validate
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-METHODS = ("smplify-d", "prox-d", "ours", "ours-no-fz", "ours-no-tsv", "ours-no-vm", "ours-fznet")
+
+# Every method, in the order menus list them; the first three are the ones users compare.
+METHODS = ("smplify-d", "prox-d", "fz-tsv", "fz-tsv-no-fz", "fz-tsv-no-tsv", "fz-tsv-no-vm", "fz-tsv-fznet")
+COMPARED = METHODS[:3]
+# Older names, kept for scripts: "ours" was the paper's method before it had a descriptive id.
+ALIASES = {"ours": "fz-tsv", "ours-no-fz": "fz-tsv-no-fz", "ours-no-tsv": "fz-tsv-no-tsv",
+           "ours-no-vm": "fz-tsv-no-vm", "ours-fznet": "fz-tsv-fznet"}
+
+
+def canonical_method(name: str) -> str:
+    """The method id of a name or alias (``"ours"`` -> ``"fz-tsv"``); other names unchanged."""
+    return ALIASES.get(name, name)
 
 
 def config_path(method: str) -> Path:
-    """``configs/<method>.toml``; ``ParameterError`` for an unknown method."""
-    path = CONFIG_DIR / f"{method}.toml"
+    """``configs/<method>.toml`` (aliases resolved); ``ParameterError`` for an unknown method."""
+    path = CONFIG_DIR / f"{canonical_method(method)}.toml"
     if not path.is_file():
-        known = sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
-        raise ParameterError(f"unknown method '{method}'; choose one of {', '.join(known)}")
+        raise ParameterError(f"unknown method '{method}'; choose one of {', '.join(METHODS)} "
+                             f"(or a config .toml path)")
     return path
 
 
@@ -38,50 +53,68 @@ def _read(path: Path) -> dict:
         raise InputFileError(path, f"cannot read ({e})") from e
 
 
-def load_config(method_or_path, overrides=None) -> dict:
-    """The config of a method name (``"ours"``) or a TOML file path, with ``base`` resolved, its
-    ``[set]`` table applied, then ``overrides`` (a dict of dotted key -> value, or a list of
-    ``"key=value"`` strings)."""
-    p = Path(str(method_or_path))
-    path = p if p.suffix == ".toml" and p.is_file() else config_path(str(method_or_path))
-    cfg = _read(path)
-    seen = {path.resolve()}
-    base = cfg.pop("base", None)
+def _resolve(method_or_path) -> Path:
+    text = str(method_or_path)
+    if text.endswith(".toml"):
+        p = Path(text)
+        if not p.is_file():
+            raise ParameterError(f"no such config file: {p}")
+        return p
+    return config_path(text)
+
+
+def _raw(path: Path, seen: tuple = ()) -> dict:
+    """The file's tables with its ``base`` merged under them and its ``[set]`` applied."""
+    if path.resolve() in seen:
+        raise InputFileError(path, "config base cycle")
+    raw = _read(path)
+    base = raw.pop("base", None)
+    sets = raw.pop("set", {})
+    if not isinstance(sets, dict):
+        raise InputFileError(path, "[set] must be a table of dotted keys")
     if base is not None:
-        base_path = config_path(base)
-        if base_path.resolve() in seen:
-            raise InputFileError(path, f"config base cycle through '{base}'")
-        merged = load_config(base)
-        sets = cfg.pop("set", {})
-        merged = deep_merge(merged, cfg)
-        for k, v in _flatten_set(sets).items():
-            set_key(merged, k, v)
-        cfg = merged
-    else:
-        for k, v in _flatten_set(cfg.pop("set", {})).items():
-            set_key(cfg, k, v)
+        raw = deep_merge(_raw(config_path(str(base)), (*seen, path.resolve())), raw)
+    try:
+        for k, v in _flatten(sets).items():
+            set_key(raw, k, v)
+    except ParameterError as e:
+        raise InputFileError(path, str(e)) from None
+    return raw
+
+
+def load_config(method_or_path, overrides=None) -> MethodConfig:
+    """The checked config of a method name (``"fz-tsv"``, or an alias such as ``"ours"``) or a
+    TOML file path, with ``base`` resolved, its ``[set]`` table applied, then ``overrides`` (a
+    dict of dotted key -> value, or a list of ``"key=value"`` strings)."""
+    path = _resolve(method_or_path)
+    raw = _raw(path)
     if overrides:
         items = overrides.items() if isinstance(overrides, dict) else (parse_assignment(s) for s in overrides)
         for k, v in items:
-            set_key(cfg, k, v)
-    validate(cfg, path)
-    return cfg
+            set_key(raw, k, v)
+    try:
+        cfg = build(MethodConfig, raw)
+    except ParameterError as e:
+        if overrides:
+            raise
+        raise InputFileError(path, str(e)) from None
+    return validate(cfg, str(path) if not overrides else "")
 
 
-def _flatten_set(table: dict, prefix: str = "") -> dict:
+def _flatten(table: dict, prefix: str = "") -> dict:
     """``[set]`` tables may be written flat (quoted dotted keys) or nested; flatten to dotted keys."""
     out = {}
     for k, v in table.items():
         key = f"{prefix}.{k}" if prefix else k
         if isinstance(v, dict):
-            out.update(_flatten_set(v, key))
+            out.update(_flatten(v, key))
         else:
             out[key] = v
     return out
 
 
 def deep_merge(a: dict, b: dict) -> dict:
-    """A copy of ``a`` with ``b`` merged in (dicts recursively, anything else replaced)."""
+    """A copy of ``a`` with ``b`` merged in (tables recursively, anything else replaced)."""
     out = copy.deepcopy(a)
     for k, v in b.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
@@ -100,9 +133,9 @@ def parse_value(text: str):
 
 
 def parse_assignment(text: str) -> tuple[str, object]:
-    """``"stages.3.weights.sv2m=200"`` -> ("stages.3.weights.sv2m", 200)."""
+    """``"stages.scene.weights.fz=1e5"`` -> ("stages.scene.weights.fz", 100000.0)."""
     if "=" not in text:
-        raise ParameterError(f"--set '{text}': expected key=value (e.g. stages.3.weights.sv2m=200)")
+        raise ParameterError(f"--set '{text}': expected key=value (e.g. stages.scene.weights.fz=1e5)")
     key, value = text.split("=", 1)
     key = key.strip()
     if not key:
@@ -110,68 +143,38 @@ def parse_assignment(text: str) -> tuple[str, object]:
     return key, parse_value(value.strip())
 
 
-def set_key(cfg: dict, dotted: str, value) -> None:
-    """Set ``cfg[a][b][...] = value`` for ``dotted = "a.b..."``; integer parts index lists, ``*``
-    every element. Intermediate tables must exist (a typo is an error, not a new key), except the
-    last part of a path into a table (new keys, e.g. a weight a stage did not list, are allowed)."""
+def set_key(raw: dict, dotted: str, value) -> None:
+    """Set ``raw[a][b]... = value`` for ``dotted = "a.b..."``, checking every part against the
+    schema of ``MethodConfig``: an unknown key is an error naming it. ``stages.<name>`` must be
+    a stage of the method (``*``: every stage); ``stages.<name>.weights.<term>`` may add a term."""
     parts = dotted.split(".")
-    _set(cfg, parts, value, dotted)
-
-
-def _set(node, parts, value, dotted):
-    head, rest = parts[0], parts[1:]
-    if isinstance(node, list):
-        if head == "*":
-            targets = range(len(node))
-        else:
-            try:
-                i = int(head)
-            except ValueError:
-                raise ParameterError(f"config key '{dotted}': '{head}' must be a list index or *") from None
-            if not -len(node) <= i < len(node):
-                raise ParameterError(f"config key '{dotted}': index {i} out of range (the list has {len(node)})")
-            targets = [i]
-        for i in targets:
-            if rest:
-                _set(node[i], rest, value, dotted)
-            else:
-                node[i] = copy.deepcopy(value)
+    if not all(parts):
+        raise ParameterError(f"config key '{dotted}': empty part")
+    if parts[0] == "stages":
+        stages = raw.setdefault("stages", {})
+        if len(parts) < 3:
+            raise ParameterError(f"config key '{dotted}': expected stages.<name>.<key>")
+        names = list(stages) if parts[1] == "*" else [parts[1]]
+        for n in names:
+            if n not in stages:
+                raise ParameterError(f"config key '{dotted}': no stage '{n}' (stages: {', '.join(stages)})")
+            _set_in(stages[n], StageConfig, parts[2:], value, dotted)
         return
-    if not isinstance(node, dict):
-        raise ParameterError(f"config key '{dotted}': '{head}' is below a value, not a table")
+    _set_in(raw, MethodConfig, parts, value, dotted)
+
+
+def _set_in(node: dict, cls, parts: list, value, dotted: str) -> None:
+    head, rest = parts[0], parts[1:]
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    if head not in fields or (cls is MethodConfig and head == "stages"):
+        raise ParameterError(f"config key '{dotted}': unknown key '{head}' (known: {', '.join(fields)})")
+    hint = typing.get_type_hints(cls)[head]
     if not rest:
         node[head] = copy.deepcopy(value)
         return
-    if head not in node:
-        raise ParameterError(f"config key '{dotted}': no table '{head}' (known: {', '.join(map(str, node))})")
-    _set(node[head], rest, value, dotted)
-
-
-KNOWN_WEIGHTS = {"keypoints", "pose_prior", "bending", "shape", "s2m", "m2s", "sdf", "contact", "fz",
-                 "sv2m", "m2sv", "ray"}
-KNOWN_PARAMS = {"global_orient", "transl", "body_pose", "betas"}
-
-
-def validate(cfg: dict, path=None) -> None:
-    """Check the keys the fitter relies on; ``ParameterError`` naming the problem."""
-    where = f"{path}: " if path else ""
-    stages = cfg.get("stages")
-    if not isinstance(stages, list) or not stages:
-        raise ParameterError(f"{where}config needs a non-empty [[stages]] list")
-    for i, st in enumerate(stages):
-        unknown = set(st.get("weights", {})) - KNOWN_WEIGHTS
-        if unknown:
-            raise ParameterError(f"{where}stage {i}: unknown weight(s) {sorted(unknown)}; known: {sorted(KNOWN_WEIGHTS)}")
-        bad = set(st.get("optimise", [])) - KNOWN_PARAMS
-        if bad:
-            raise ParameterError(f"{where}stage {i}: unknown parameter(s) {sorted(bad)} in 'optimise'")
-    for k in ("terms", "optim", "init"):
-        if not isinstance(cfg.get(k), dict):
-            raise ParameterError(f"{where}config needs a [{k}] table")
-    for table in ("terms", "tsv"):
-        mode = cfg.get(table, {}).get("nearest", "exact")
-        if mode not in ("exact", "candidates"):
-            raise ParameterError(f"{where}{table}.nearest must be 'exact' or 'candidates', got {mode!r}")
-    bad = set(cfg.get("warm_start", {}).get("freeze", [])) - KNOWN_PARAMS
-    if bad:
-        raise ParameterError(f"{where}warm_start.freeze: unknown parameter(s) {sorted(bad)}")
+    if dataclasses.is_dataclass(hint):
+        _set_in(node.setdefault(head, {}), hint, rest, value, dotted)
+    elif typing.get_origin(hint) is dict and len(rest) == 1:
+        node.setdefault(head, {})[rest[0]] = copy.deepcopy(value)
+    else:
+        raise ParameterError(f"config key '{dotted}': '{head}' is a value, not a table")

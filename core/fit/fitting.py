@@ -24,9 +24,10 @@ from ..body.volume_points import internal_points
 from ..errors import FitError
 from ..threads import torch_threads
 from . import init as fit_init
-from .freezone import make_provider
+from ..freezone.geometric import make_provider
 from .optimizer import run_stage
-from .stages import Energy, make_context
+from .config_schema import MethodConfig, StageConfig
+from .energy import Energy, make_context
 from .zone_schedule import ZoneSchedule
 
 
@@ -52,7 +53,6 @@ class FitResult:
     flags: list = field(default_factory=list)
     status: str = "ok"
     stages: list = field(default_factory=list)
-    next_zone: object = field(default=None, repr=False)  # zone_schedule.PendingZone for the next frame
 
     def torch_params(self) -> dict:
         """The parameters as (1, n) torch tensors (e.g. to warm-start the next frame)."""
@@ -64,29 +64,21 @@ def _add(flags: list, flag: str) -> None:
         flags.append(flag)
 
 
-def _stage_list(cfg: dict, warm: bool) -> list[tuple[int, dict]]:
-    stages = cfg["stages"]
-    if warm:
-        idx = cfg.get("warm_start", {}).get("stages", list(range(len(stages))))
-        return [(i, stages[i]) for i in idx if -len(stages) <= i < len(stages)]
-    return list(enumerate(stages))
-
-
 def _compute_tsv(ctx, frame, prep, cfg, rng):
     from .shadow_volume import truncated_shadow_volume
     from ..geometry.nearest import NearestIndex
 
-    tc = cfg.get("tsv", {})
-    if not tc.get("use", False) or len(frame.scan_world) == 0:
+    tc = cfg.tsv
+    if not tc.use or len(frame.scan_world) == 0:
         return
     try:
         pts = truncated_shadow_volume(frame.scan_world, prep.camera.center_world, None, None,
-                                      n_points=int(tc.get("n_points", 1024)), max_len=float(tc.get("max_len", 0.1)),
-                                      step=float(tc.get("step", 0.01)), rng=rng, raycaster=prep.raycaster)
+                                      n_points=tc.n_points, max_len=tc.max_len, step=tc.step, rng=rng,
+                                      raycaster=prep.raycaster)
     except FitError:
         _add(ctx.flags, "no_tsv")
         return
-    n = int(tc.get("max_points", 0) or 0)
+    n = tc.max_points
     if n and len(pts) > n:
         pts = pts[np.sort(rng.choice(len(pts), n, replace=False))]
     if len(pts):
@@ -104,18 +96,19 @@ def _metrics(prep, frame, verts, ipts) -> dict:
     return m
 
 
-def _weights_fz(st: dict) -> bool:
-    return float(st.get("weights", {}).get("fz", 0.0)) != 0.0
+def _weights_fz(st: StageConfig) -> bool:
+    return float(st.weights.get("fz", 0.0)) != 0.0
 
 
-def _run_stage(ctx, model, cfg, st, params, zones, warm, flags, ahead=None):
+def _run_stage(ctx, model, cfg: MethodConfig, name: str, st: StageConfig, params, zones, warm, flags,
+               ahead=None, race_iter: int = 0):
     """One stage on ``params`` (modified in place): free zone if weighted (``zones``: the fit's
     ``ZoneSchedule``), energy, L-BFGS. ``ahead``: None, ``"stage"`` (an FZ stage follows: build
-    its zone ahead) or the next frame of a sequence (this is the last stage: build that frame's)."""
+    its zone ahead) or the next frame of a sequence (this is the last stage: build that frame's).
+    race_iter > 0: one outer step of that many iterations (the init's candidates racing)."""
     t0 = time.perf_counter()
-    ocfg = cfg["optim"]
-    weights = dict(st.get("weights", {}))
-    name = st.get("name", "stage")
+    ocfg = cfg.optim
+    weights = dict(st.weights)
     zone, ctx.freezone = ctx.freezone, None
     if _weights_fz(st):
         with torch.no_grad():
@@ -125,9 +118,13 @@ def _run_stage(ctx, model, cfg, st, params, zones, warm, flags, ahead=None):
             _add(flags, "empty_free_zone")
             ctx.freezone = None
     energy = Energy(ctx, weights, params)
-    frozen = set(cfg.get("warm_start", {}).get("freeze", [])) if warm else set()
-    names = [n for n in st.get("optimise", []) if n in params and n not in frozen]
-    default_outer = cfg.get("warm_start", {}).get("max_outer", ocfg.get("max_outer", 3)) if warm else ocfg.get("max_outer", 3)
+    frozen = set(cfg.warm_start.freeze) if warm else set()
+    names = [n for n in st.optimise if n in params and n not in frozen]
+    default_outer = cfg.warm_start.max_outer if warm else ocfg.max_outer
+    max_outer = st.max_outer if st.max_outer is not None else default_outer
+    max_iter = st.max_iter if st.max_iter is not None else ocfg.max_iter
+    if race_iter > 0:
+        max_outer, max_iter = 1, race_iter
     refresh = energy.refresh
     if ahead is not None:
         def refresh():
@@ -135,19 +132,15 @@ def _run_stage(ctx, model, cfg, st, params, zones, warm, flags, ahead=None):
             root, verts = energy.last_root_vertices
             zones.look_ahead(root.numpy(), verts, ctx.freezone if _weights_fz(st) else None,
                              next_frame=None if isinstance(ahead, str) else ahead)
-    rep = run_stage([params[n] for n in names], energy, refresh=refresh,
-                    max_outer=int(st.get("max_outer", default_outer)),
-                    max_iter=int(st.get("max_iter", ocfg.get("max_iter", 10))),
-                    history=int(ocfg.get("history", 100)), lr=float(ocfg.get("lr", 1.0)),
-                    rel_tol=float(ocfg.get("rel_tol", 1e-4)),
-                    divergence_factor=float(ocfg.get("divergence_factor", 100.0)))
+    rep = run_stage([params[n] for n in names], energy, refresh=refresh, max_outer=max_outer,
+                    max_iter=max_iter, history=ocfg.history, lr=ocfg.lr, rel_tol=ocfg.rel_tol,
+                    divergence_factor=ocfg.divergence_factor)
     for n in names:
         params[n].requires_grad_(False)
     return rep, energy, time.perf_counter() - t0
 
 
-def _record(timings, stages_run, st, i, rep, energy, seconds, flags):
-    name = st.get("name", str(i))
+def _record(timings, stages_run, name, rep, energy, seconds, flags):
     if rep.stopped == "diverged":
         _add(flags, "diverged")
     timings["stages"][name] = timings["stages"].get(name, 0.0) + seconds
@@ -158,29 +151,36 @@ def _record(timings, stages_run, st, i, rep, energy, seconds, flags):
                        "evaluations": rep.evaluations, "terms": energy.last_terms})
 
 
-def fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
-              freezone_provider=None, next_frame=None, zone=None) -> FitResult:
-    """Fit ``model`` to ``frame``: see ``_fit_frame``; runs with ``optim.threads`` torch threads."""
-    with torch_threads(int(config.get("optim", {}).get("threads", 1) or 0)):
+def fit_frame(frame, scene_prep, model, config: MethodConfig, init: dict | None = None,
+              freezone_provider=None) -> FitResult:
+    """Fit ``model`` to ``frame`` (a ``core.data.Frame``) in the scene of ``scene_prep``.
+
+    config: a method config (``config.load_config``). init: (1, n) torch parameters of a
+    previous fit to warm-start from (the init stage is skipped and only ``warm_start.stages``
+    run). freezone_provider: a ``FreeZoneProvider`` (default: from the ``[freezone]`` table).
+    Never raises on bad data: problems become flags (see the module docstring). Sequences go
+    through ``batch.fit_recording``, which also builds each next frame's free zone ahead.
+    """
+    return fit_frame_in_sequence(frame, scene_prep, model, config, init, freezone_provider)[0]
+
+
+def fit_frame_in_sequence(frame, scene_prep, model, config: MethodConfig, init: dict | None = None,
+                          freezone_provider=None, next_frame=None, zone=None) -> tuple[FitResult, object]:
+    """``fit_frame`` for a sequence fitter: (result, the next frame's pending zone or None).
+
+    next_frame: the frame fitted next, warm-started from this fit: with ``freezone.prefetch``
+    its first free zone is built in the background during this fit's last stage
+    (``zone_schedule.py``). zone: what the previous frame's call returned for this frame.
+    Runs with ``optim.threads`` torch threads.
+    """
+    with torch_threads(config.optim.threads):
         return _fit_frame(frame, scene_prep, model, config, init, freezone_provider, next_frame, zone)
 
 
-def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
-               freezone_provider=None, next_frame=None, zone=None) -> FitResult:
-    """Fit ``model`` to ``frame`` (a ``core.data.Frame``) in the scene of ``scene_prep``.
-
-    config: a method config (``config.load_config``). init: (1, n) torch parameters of a previous
-    fit to warm-start from (the init stage is skipped and only ``warm_start.stages`` run).
-    freezone_provider: a ``FreeZoneProvider`` (default: from the ``[freezone]`` table).
-    next_frame: the frame a sequence fits next, warm-started from this fit: with
-    ``freezone.prefetch`` its first free zone is built in the background during this fit's last
-    stage and returned as ``result.next_zone``, to pass as that fit's ``zone``
-    (``zone_schedule.py``). zone: the ``next_zone`` of the previous frame's fit, or None.
-    Never raises on bad data: problems become flags (see the module docstring).
-    """
+def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_provider, next_frame, zone):
     t_start = time.perf_counter()
     cfg = config
-    rng = np.random.default_rng(int(cfg.get("seed", 0)))
+    rng = np.random.default_rng(cfg.seed)
     flags = [f for f in list(frame.flags) + list(scene_prep.flags)]
     timings: dict = {"stages": {}, "terms": {}, "evaluations": {}}
     t0 = time.perf_counter()
@@ -217,45 +217,45 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
             params, info = fit_init.initialise(ctx, frame, base)
             timings["stages"]["init"] = time.perf_counter() - t0
             stages_run.append({"name": "init", **{k: v for k, v in info.items() if k != "target"}})
-        provider = freezone_provider or make_provider(cfg.get("freezone", {}))
-        zones = ZoneSchedule(provider, cfg.get("freezone", {}), frame, scene_prep, timings, handed=zone)
         warm = init is not None and "warm_start" in timings
-        stage_list = _stage_list(cfg, warm)
+        stage_list = cfg.stage_list(warm)
+        uses_zone = any(_weights_fz(st) for st in cfg.stages.values())
+        provider = freezone_provider or (make_provider(cfg.freezone) if uses_zone else None)
+        zones = ZoneSchedule(provider, cfg.freezone, frame, scene_prep, timings, handed=zone, enabled=uses_zone)
         candidates = stages_run[-1].pop("candidates", []) if stages_run and stages_run[-1]["name"] == "init" else []
         if len(candidates) > 1 and stage_list:
             # the init's candidates (a start and its flip, ...) race on the first stage: each runs
             # ``init.screen_iter`` L-BFGS iterations of it (0: the whole stage), the lowest energy
             # wins and runs the whole stage from there
-            i, st = stage_list[0]
-            screen = int(cfg.get("init", {}).get("screen_iter", 0) or 0)
-            st_race = dict(st, max_outer=1, max_iter=screen) if screen > 0 else st
+            name, st = stage_list[0]
+            screen = cfg.init.screen_iter
             results = []
             for q in candidates:
                 q = {k: v.detach().clone() for k, v in q.items()}
-                rep, energy, dt = _run_stage(ctx, model, cfg, st_race, q, zones, warm, flags)
+                rep, energy, dt = _run_stage(ctx, model, cfg, name, st, q, zones, warm, flags, race_iter=screen)
                 results.append((rep.losses[-1], q, rep, energy, dt))
             results.sort(key=lambda t: t[0])
             _, params, rep, energy, dt = results[0]
             race_seconds = sum(r[4] for r in results)
             if screen > 0:
-                rep2, energy2, dt2 = _run_stage(ctx, model, cfg, st, params, zones, warm, flags)
+                rep2, energy2, dt2 = _run_stage(ctx, model, cfg, name, st, params, zones, warm, flags)
                 for r in results:  # the race's cost counts for the stage
                     energy2.evaluations += r[3].evaluations
                     for k, v in r[3].term_seconds.items():
                         energy2.term_seconds[k] = energy2.term_seconds.get(k, 0.0) + v
                 rep2.losses = [rep.losses[0]] + rep2.losses
                 rep, energy, race_seconds = rep2, energy2, race_seconds + dt2
-            _record(timings, stages_run, st, i, rep, energy, race_seconds, flags)
+            _record(timings, stages_run, name, rep, energy, race_seconds, flags)
             stages_run[-1]["candidate_losses"] = [r[0] for r in results]
             stage_list = stage_list[1:]
         try:
-            for pos, (i, st) in enumerate(stage_list):
+            for pos, (name, st) in enumerate(stage_list):
                 if pos + 1 < len(stage_list):
                     ahead = "stage" if _weights_fz(stage_list[pos + 1][1]) else None
                 else:
                     ahead = next_frame  # the next frame's first FZ stage starts from this fit's end
-                rep, energy, dt = _run_stage(ctx, model, cfg, st, params, zones, warm, flags, ahead)
-                _record(timings, stages_run, st, i, rep, energy, dt, flags)
+                rep, energy, dt = _run_stage(ctx, model, cfg, name, st, params, zones, warm, flags, ahead)
+                _record(timings, stages_run, name, rep, energy, dt, flags)
         finally:
             next_zone = zones.close()
     with torch.no_grad():
@@ -279,5 +279,4 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
             result.metrics = _metrics(scene_prep, frame, result.vertices, result.internal_points)
     timings["total"] = time.perf_counter() - t_start
     result.timings = timings
-    result.next_zone = next_zone
-    return result
+    return result, next_zone

@@ -113,16 +113,16 @@ def _torso_loss(ctx, p, target, icfg, joints=TORSO):
     """loss_fn() of the init stage: 2D ``joints`` (default shoulders + hips) and the depth prior,
     for params ``p``."""
     model, cam = ctx.model, ctx.camera
-    w = icfg.get("weights", {})
+    w = icfg.weights
     kpw = torch.zeros(25)
     kpw[list(joints)] = 1.0
     tgt = torch.as_tensor(target, dtype=torch.float32)
-    sigma = ctx.cfg["terms"]["kp_sigma"]
+    sigma = ctx.cfg.terms.kp_sigma
 
     def loss_fn():
         out = model(**p)
         kp = T.keypoints_2d(cam.project(out.body25[0]), ctx.keypoints, kpw, sigma) * (25.0 / len(joints))
-        return w.get("keypoints", 1.0) * kp + w.get("depth_prior", 1e3) * T.depth_prior(out.joints[0, 0], tgt, cam)
+        return w.keypoints * kp + w.depth_prior * T.depth_prior(out.joints[0, 0], tgt, cam)
 
     return loss_fn
 
@@ -132,9 +132,8 @@ def _fit_orient(ctx, p, target, icfg, ocfg):
     loss_fn = _torso_loss(ctx, p, target, icfg)
 
     rep = run_stage([p["global_orient"], p["transl"]], loss_fn, max_outer=1,
-                    max_iter=int(icfg.get("max_iter", 30)), history=int(ocfg.get("history", 100)),
-                    lr=float(ocfg.get("lr", 1.0)), rel_tol=float(ocfg.get("rel_tol", 1e-4)),
-                    divergence_factor=float(ocfg.get("divergence_factor", 100.0)))
+                    max_iter=icfg.max_iter, history=ocfg.history, lr=ocfg.lr, rel_tol=ocfg.rel_tol,
+                    divergence_factor=ocfg.divergence_factor)
     for t in (p["global_orient"], p["transl"]):
         t.requires_grad_(False)
     return p, rep.losses[-1], rep
@@ -142,9 +141,9 @@ def _fit_orient(ctx, p, target, icfg, ocfg):
 
 def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     """Initial parameters (dict of (1, n) tensors) and an info dict (target, flip test, reports)."""
-    icfg, ocfg = ctx.cfg["init"], ctx.cfg["optim"]
-    up = np.asarray(icfg.get("world_up", [0.0, 0.0, 1.0]), np.float64)
-    target = depth_target(ctx, frame, icfg.get("depth_target", "scan"))
+    icfg, ocfg = ctx.cfg.init, ctx.cfg.optim
+    up = np.asarray(icfg.world_up, np.float64)
+    target = depth_target(ctx, frame, icfg.depth_target)
     R0 = facing_rotation(ctx.camera.center_world - target, up)
     info = {"target": target.tolist(), "flip_tested": False}
     p = _init_params(ctx.model, R0, target, base)
@@ -154,12 +153,12 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     kp = ctx.keypoints.numpy()
     a, b = SHOULDERS
     close = bool(kp[a, 2] > 0 and kp[b, 2] > 0
-                 and np.linalg.norm(kp[a, :2] - kp[b, :2]) < float(icfg.get("flip_threshold_px", 25.0)))
+                 and np.linalg.norm(kp[a, :2] - kp[b, :2]) < icfg.flip_threshold_px)
     # coarse sweep of postures x headings (one forward pass each), scored on torso + face
     # keypoints, then L-BFGS on the torso from the best one
     select = TORSO + FACE
-    step = float(icfg.get("yaw_sweep_deg", 0.0) or 0.0)
-    postures = list(icfg.get("postures", ["upright"]))
+    step = icfg.yaw_sweep_deg
+    postures = list(icfg.postures)
     start = (R0, 0.0)
     if step > 0 or len(postures) > 1:
         sweep = []
@@ -177,7 +176,7 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     # the flip test: the start turned 180 degrees about the vertical as well -- when the shoulders
     # are close (the spec), or always with ``init.always_flip`` (2D cannot tell a body from its
     # mirror turned about the vertical; the first stage, with every keypoint, decides)
-    flip = close or bool(icfg.get("always_flip", False))
+    flip = close or icfg.always_flip
     starts = [(R_start, yaw)] + ([(turn_about(R_start, up, np.pi), yaw + 180.0)] if flip else [])
     tried, best, fitted = [], None, []
     seconds, evals = 0.0, 0

@@ -127,20 +127,20 @@ def free_zone(points: torch.Tensor, fz, sigma: float = 0.5) -> torch.Tensor:
     return gm(d * d, sigma).mean()
 
 
-def tsv_two_sided(points: torch.Tensor, tsv_world: torch.Tensor, sigma: float = 0.1,
-                  sq_sv2m=exact_sq, sq_m2sv=exact_sq) -> tuple[torch.Tensor, torch.Tensor]:
-    """Truncated-shadow-volume matching, m^2: (sv2m, m2sv).
-
-    points: (P, 3) body internal points (moving). tsv_world: (K, 3) fixed TSV points.
-    sv2m = mean over TSV points of gm(squared distance to the nearest body point); m2sv = mean
-    over body points of gm(squared distance to the nearest TSV point). ``sq_*`` as in ``s2m``.
-    """
+def tsv_to_body(points: torch.Tensor, tsv_world: torch.Tensor, sigma: float = 0.1, sq=exact_sq) -> torch.Tensor:
+    """TSV -> body (sv2m), m^2: mean over the fixed TSV points (K, 3) of gm(squared distance to
+    the nearest body point of ``points`` (P, 3), the moving internal points). ``sq`` as in ``s2m``."""
     if len(tsv_world) == 0 or len(points) == 0:
-        z = points.sum() * 0.0
-        return z, z
-    sv = gm(sq_sv2m(tsv_world, points), sigma).mean()
-    ms = gm(sq_m2sv(points, tsv_world), sigma).mean()
-    return sv, ms
+        return points.sum() * 0.0
+    return gm(sq(tsv_world, points), sigma).mean()
+
+
+def body_to_tsv(points: torch.Tensor, tsv_world: torch.Tensor, sigma: float = 0.1, sq=exact_sq) -> torch.Tensor:
+    """Body -> TSV (m2sv), m^2: mean over the body points (P, 3) of gm(squared distance to the
+    nearest TSV point (K, 3), fixed). ``sq`` as in ``s2m``."""
+    if len(tsv_world) == 0 or len(points) == 0:
+        return points.sum() * 0.0
+    return gm(sq(points, tsv_world), sigma).mean()
 
 
 def ray_distance(visible_vertices: torch.Tensor, camera_center: torch.Tensor,

@@ -11,11 +11,11 @@ Rules (config table ``[freezone]``):
   will need is started in a background thread around the current root, unless the one it would
   get (the current stage's, or one already started) is within ``reuse_within`` of the root.
   At the outer steps of a frame's LAST stage the same is done for the next frame of a sequence
-  (``fit_frame(..., next_frame=)``), whose first FZ stage starts where this fit ends.
+  (``fitting.fit_frame_in_sequence(..., next_frame=)``), whose first FZ stage starts where this fit ends.
   numpy, scipy and torch release the GIL for their heavy work, so on two cores a zone built
   ahead costs the fit no wall time; the reuse rule is the same as for a previous stage's zone.
 
-The zone itself comes from a ``FreeZoneProvider`` (``freezone.py``); nothing here knows how.
+The zone itself comes from a ``FreeZoneProvider`` (``core/freezone/geometric.py``); nothing here knows how.
 Timings: ``timings["stages"]["<stage>_freezone"]`` for a zone computed in the foreground
 (part of that stage's time), ``timings["background"]["<stage>_freezone"]`` for a zone built
 ahead and used (seconds of the worker thread, overlapped with earlier work).
@@ -79,14 +79,16 @@ def _near(centre, other_centre, reuse: float) -> bool:
 
 
 class ZoneSchedule:
-    """The free zones of one fit of ``frame``. ``cfg``: the ``[freezone]`` table; ``timings``:
+    """The free zones of one fit of ``frame``. ``cfg``: the ``FreeZoneConfig``; ``timings``:
     the fit's; ``handed``: a ``PendingZone`` built by the previous frame's fit (or None)."""
 
-    def __init__(self, provider, cfg: dict, frame, prep, timings: dict, handed: PendingZone | None = None):
+    def __init__(self, provider, cfg, frame, prep, timings: dict, handed: PendingZone | None = None,
+                 enabled: bool = True):
         self.provider, self.frame, self.prep, self.timings = provider, frame, prep, timings
-        self.reuse = float(cfg.get("reuse_within", 0.0))
-        # a provider that sets torch's (process-wide) thread count must not run beside the fit
-        self.ahead_on = bool(cfg.get("prefetch", False)) and not getattr(provider, "threads", None)
+        self.reuse = cfg.reuse_within
+        # a provider that sets torch's (process-wide) thread count must not run beside the fit;
+        # a method with no FZ term (enabled False) never builds a zone
+        self.ahead_on = enabled and cfg.prefetch and not getattr(provider, "threads", None)
         self.pending = handed if handed is not None and handed.frame is frame else None
         self.next_frame_zone: PendingZone | None = None
 

@@ -1,4 +1,4 @@
-"""The learned free-zone provider: FZNet behind the ``core.fit.freezone`` provider protocol.
+"""The learned free-zone provider: FZNet behind the ``core.freezone.geometric`` provider protocol.
 
 ``FZNetFreeZone().compute(centre_world, frame, prep, current_vertices) -> FreeZone``:
 
@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ParameterError
-from ..fit.freezone import FreeZone
+from .geometric import FreeZone
 from .inference import DEFAULT_FLOOR_MARGIN, DEFAULT_SCENE_MARGIN, DEFAULT_THRESHOLD, FZNetPredictor, zone_field
 
 SCENE_CHECKS = ("network", "sdf", "both")

@@ -1,7 +1,7 @@
 """``fz bench``: where the fitting time goes, measured on this machine.
 
-    fz bench [--data DIR] [--recordings A,B] [--frames 3] [--methods smplify-d,prox-d,ours]
-             [--variant NAME[@METHODS]=KEY=VALUE;KEY=VALUE ...] [--variant-methods ours]
+    fz bench [--data DIR] [--recordings A,B] [--frames 3] [--methods smplify-d,prox-d,fz-tsv]
+             [--variant NAME[@METHODS]=KEY=VALUE;KEY=VALUE ...] [--variant-methods fz-tsv]
              [--fz-dims 32,48,64,96] [--scan-points 500,1000,2000,4000] [--out out/bench]
 
 What it measures, all in one run on the same frames:
@@ -32,7 +32,8 @@ import sys
 import time
 from pathlib import Path
 
-DEFAULT_METHODS = "smplify-d,prox-d,ours"
+HELP = "time every fitting stage and term (a source checkout's benchmark)"
+DEFAULT_METHODS = "smplify-d,prox-d,fz-tsv"
 
 
 def register(parser) -> None:
@@ -42,7 +43,7 @@ def register(parser) -> None:
     parser.add_argument("--methods", default=DEFAULT_METHODS, help="methods, comma separated")
     parser.add_argument("--variant", action="append", default=[], metavar="NAME[@METHODS]=KEY=VALUE;...",
                         help="also run METHODS (default --variant-methods) with these overrides, reported as METHOD [NAME]")
-    parser.add_argument("--variant-methods", default="ours", help="methods the variants apply to")
+    parser.add_argument("--variant-methods", default="fz-tsv", help="methods the variants apply to")
     parser.add_argument("--fz-dims", default="32,48,64,96", help="free-zone grid sizes for the scaling table ('' to skip)")
     parser.add_argument("--scan-points", default="500,1000,2000,4000",
                         help="scan points used by the depth terms, for the scaling table ('' to skip)")
@@ -114,7 +115,7 @@ def _pick_recordings(ds, spec: str | None) -> list[str]:
 def _accuracy(res, gt) -> dict:
     if gt is None:
         return {}
-    from .metrics import jpe, v2v
+    from core.metrics import jpe, v2v
 
     return {"v2v": v2v(res.vertices, gt["vertices_world"]), "jpe": jpe(res.body25, gt["body25_world"])}
 
@@ -124,8 +125,8 @@ def run_fits(ds, recordings, n_frames, runs, model, progress=print) -> dict:
 
     Returns label -> {"cold": [records], "warm": [records], "peak_mb": float}; a record has
     total, stages, terms, evaluations and the accuracy (when there is ground truth)."""
-    from .fit.fitting import fit_frame
-    from .fit.scene_prep import prepare_scene
+    from core.fit.fitting import fit_frame_in_sequence
+    from core.fit.scene_prep import prepare_scene
 
     out = {label: {"cold": [], "warm": [], "peak_mb": 0.0} for label, _ in runs}
     for rec in recordings:
@@ -139,14 +140,14 @@ def run_fits(ds, recordings, n_frames, runs, model, progress=print) -> dict:
             for label, cfg in runs:
                 reset_peak_memory()
                 # as ``fit_recording`` does: the next frame's first free zone is built ahead
-                res = fit_frame(frame, prep, model, cfg, init=prev[label], next_frame=nxt,
-                                zone=zone[label] if prev[label] is not None else None)
+                res, next_zone = fit_frame_in_sequence(frame, prep, model, cfg, init=prev[label], next_frame=nxt,
+                                                       zone=zone[label] if prev[label] is not None else None)
                 # a zone still being built ahead must not run on into the next method's fit: wait for
                 # it here and count the wait as this fit's (a sequence would wait at the next frame)
-                wait = res.next_zone.wait() if res.next_zone is not None else 0.0
+                wait = next_zone.wait() if next_zone is not None else 0.0
                 out[label]["peak_mb"] = max(out[label]["peak_mb"], peak_memory_mb())
                 prev[label] = res.torch_params() if res.status == "ok" and "diverged" not in res.flags else None
-                zone[label] = res.next_zone
+                zone[label] = next_zone
                 t = res.timings
                 stages = dict(t["stages"])
                 stages.update({f"{st}_background": v for st, v in t.get("background", {}).items()})
@@ -181,8 +182,8 @@ def free_zone_timings(ds, rec, model, dims, progress=print) -> dict:
     """Seconds of the geometric free zone and of FZNet at each grid size, on ``rec``'s first frame."""
     import torch
 
-    from .fit.freezone import GeometricFreeZone
-    from .fit.scene_prep import prepare_scene
+    from core.freezone.geometric import GeometricFreeZone
+    from core.fit.scene_prep import prepare_scene
 
     prep = prepare_scene(ds.load_scene(ds.scene_name(rec)), calibration=ds.calibration())
     name = ds.frames(rec)[0]
@@ -196,7 +197,7 @@ def free_zone_timings(ds, rec, model, dims, progress=print) -> dict:
         centre = frame.scan_world.mean(0)
     out = {"geometric": {}, "fznet": {}, "fznet_error": None}
     try:
-        from .freezone.provider import FZNetFreeZone
+        from core.freezone.provider import FZNetFreeZone
 
         fzn = FZNetFreeZone(threads=2)
         fzn.compute(centre, frame, prep, verts)  # load the weights, warm up
@@ -216,9 +217,9 @@ def free_zone_timings(ds, rec, model, dims, progress=print) -> dict:
 
 
 def scaling(ds, rec, model, base_cfg_fn, dims, scan_points, progress=print) -> dict:
-    """Cold fit seconds of ours on ``rec``'s first frame vs the free-zone grid and the scan points."""
-    from .fit.fitting import fit_frame
-    from .fit.scene_prep import prepare_scene
+    """Cold fit seconds of fz-tsv on ``rec``'s first frame vs the free-zone grid and the scan points."""
+    from core.fit.fitting import fit_frame
+    from core.fit.scene_prep import prepare_scene
 
     prep = prepare_scene(ds.load_scene(ds.scene_name(rec)), calibration=ds.calibration())
     frame = ds.load_frame(rec, ds.frames(rec)[0], with_color=False)
@@ -228,12 +229,12 @@ def scaling(ds, rec, model, base_cfg_fn, dims, scan_points, progress=print) -> d
         fz = sum(v for part in ("stages", "background") for k, v in res.timings.get(part, {}).items()
                  if k.endswith("_freezone"))
         out["fz_dim"][d] = {"total": res.timings["total"], "freezone": fz}
-        progress(f"  ours, free zone {d}^3: {res.timings['total']:.1f} s (zone {fz:.2f} s)")
+        progress(f"  fz-tsv, free zone {d}^3: {res.timings['total']:.1f} s (zone {fz:.2f} s)")
     for n in scan_points:
         res = fit_frame(frame, prep, model, base_cfg_fn([f"terms.scan_points={n}"]))
         out["scan_points"][n] = {"total": res.timings["total"],
                                  "depth_terms": sum(res.timings["terms"].get(k, 0.0) for k in ("s2m", "m2s"))}
-        progress(f"  ours, {n} scan points: {res.timings['total']:.1f} s")
+        progress(f"  fz-tsv, {n} scan points: {res.timings['total']:.1f} s")
     return out
 
 
@@ -242,7 +243,7 @@ def scene_prep_timings(ds, recordings) -> list[dict]:
     import dataclasses
     import tempfile
 
-    from .fit.scene_prep import prepare_scene
+    from core.fit.scene_prep import prepare_scene
 
     rows, seen = [], set()
     for rec in recordings:
@@ -267,7 +268,7 @@ def _fmt(x, nd=2) -> str:
 
 def write_report(out: Path, info: dict) -> None:
     """bench.md + bench.json (+ bench_scaling.png) in ``out``."""
-    from .data import atomic_write_json, atomic_write_text
+    from core.data import atomic_write_json, atomic_write_text
 
     atomic_write_json(out / "bench.json", info)
     L = [f"# fz bench — {info['written']}", "",
@@ -362,7 +363,7 @@ def _plot_scaling(path: Path, sc: dict) -> None:
     ax[1].plot(n, [sc["scan_points"][k]["depth_terms"] for k in n], "s--", label="s2m + m2s")
     ax[1].set_xlabel("scan points used")
     ax[1].legend()
-    fig.suptitle("ours, one cold frame")
+    fig.suptitle("fz-tsv, one cold frame")
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
@@ -373,7 +374,7 @@ def _plot_scaling(path: Path, sc: dict) -> None:
 # -- entry ------------------------------------------------------------------------------------------
 def _parse_variants(specs, default_methods: str) -> list[tuple[str, list[str], list[str]]]:
     """``NAME[@M1,M2]=KEY=VALUE;KEY=VALUE`` -> (name, methods, overrides)."""
-    from .errors import ParameterError
+    from core.errors import ParameterError
 
     out = []
     for spec in specs:
@@ -395,9 +396,9 @@ def run(args) -> int:
 
     import torch
 
-    from .body import load_body_model
-    from .data import ProxDataset
-    from .fit.config import load_config
+    from core.body import load_body_model
+    from core.data import ProxDataset
+    from core.fit.config import load_config
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -408,7 +409,7 @@ def run(args) -> int:
         if not (data / "synth.json").is_file():
             import dataclasses
 
-            from .synth.generate import PRESETS, generate
+            from core.synth.generate import PRESETS, generate
 
             print(f"fz bench: making the demo synthetic set in {data}", file=sys.stderr)
             generate(data, dataclasses.replace(PRESETS["demo"], seed=11, frames_per_recording=max(args.frames, 1)),
@@ -419,7 +420,7 @@ def run(args) -> int:
     runs = []
     for m in methods:  # a method name or a config .toml path, labelled by the config's method
         cfg = load_config(m, args.set)
-        runs.append((cfg.get("method", m), cfg))
+        runs.append((cfg.method, cfg))
     for name, vmethods, sets in _parse_variants(args.variant, args.variant_methods):
         for m in vmethods:
             runs.append((f"{m} [{name}]", load_config(m, list(args.set) + sets)))
@@ -427,8 +428,8 @@ def run(args) -> int:
     info = {"written": datetime.datetime.now().isoformat(timespec="seconds"), "data": str(data),
             "recordings": recordings, "frames": args.frames, "load_start": load_average(),
             "machine": {"cpu_count": os.cpu_count(), "torch": torch.__version__,
-                        "fit_threads": runs[0][1].get("optim", {}).get("threads", 1)},
-            "configs": {label: cfg for label, cfg in runs}}
+                        "fit_threads": runs[0][1].optim.threads},
+            "configs": {label: cfg.to_dict() for label, cfg in runs}}
     log(f"fz bench: {len(runs)} configuration(s) x {len(recordings)} recording(s) x {args.frames} frame(s)")
     fits = run_fits(ds, recordings, args.frames, runs, model, progress=log)
     info["fits"] = fits
@@ -436,10 +437,10 @@ def run(args) -> int:
                        for label, v in fits.items()}
     S = info["summary"]
     ratios = {}
-    if "ours" in S and "prox-d" in S:
+    if "fz-tsv" in S and "prox-d" in S:
         for phase in ("cold", "warm"):
-            if S["ours"][phase] and S["prox-d"][phase]:
-                ratios[f"ours / PROX-D ({phase})"] = S["ours"][phase]["total"] / S["prox-d"][phase]["total"]
+            if S["fz-tsv"][phase] and S["prox-d"][phase]:
+                ratios[f"fz-tsv / PROX-D ({phase})"] = S["fz-tsv"][phase]["total"] / S["prox-d"][phase]["total"]
     info["ratios"] = ratios
     info["load_end"] = load_average()
     write_report(out, info)  # the fits are the long part: on disk before the rest
@@ -449,7 +450,7 @@ def run(args) -> int:
         info["freezone"] = free_zone_timings(ds, recordings[0], model, dims, progress=log)
     if dims or scans:
         log("fz bench: scaling")
-        sc = scaling(ds, recordings[0], model, lambda sets: load_config("ours", list(args.set) + sets), dims, scans,
+        sc = scaling(ds, recordings[0], model, lambda sets: load_config("fz-tsv", list(args.set) + sets), dims, scans,
                      progress=log)
         sc["recording"] = recordings[0]
         info["scaling"] = sc

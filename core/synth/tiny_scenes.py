@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .camera import Camera
+from ..fit.camera import Camera
 
 # colour camera -> world: camera x -> world x, camera y (down) -> world -z, camera z -> world +y
 CAM_R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])

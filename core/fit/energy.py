@@ -1,9 +1,10 @@
-"""The energy of one stage: the weighted terms of ``terms.py`` evaluated on the body model.
+"""The energy of one stage: the weighted terms of the term registry evaluated on the body model.
 
 ``FrameContext`` gathers what a frame contributes (keypoints, scan, TSV, camera, scene prep) as
 tensors and indices, once per frame; ``Energy`` combines a stage's weights with it, keeps the
 per-outer-step visibility, and records per-term values and forward times (every evaluation; the
-backward pass is timed as a whole by the caller).
+backward pass is timed as a whole by the caller). Which terms exist, what each needs and how it
+is evaluated is ``term_registry.py``'s business.
 """
 from __future__ import annotations
 
@@ -17,7 +18,9 @@ from ..body.base import CONTACT_PARTS
 from ..body.volume_points import internal_points
 from ..geometry.nearest import NearestIndex
 from . import terms as T
+from .config_schema import MethodConfig
 from .correspondences import Correspondences
+from .term_registry import TERMS, Evaluation
 
 
 @dataclass(eq=False)
@@ -33,7 +36,7 @@ class FrameContext:
     model: object
     prep: object
     camera: object
-    cfg: dict
+    cfg: MethodConfig
     keypoints: torch.Tensor | None
     kp_weights: torch.Tensor
     scan: torch.Tensor
@@ -50,30 +53,30 @@ class FrameContext:
     flags: list = field(default_factory=list)
 
 
-def make_context(frame, prep, model, cfg, flags, rng) -> FrameContext:
+def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameContext:
     """Tensors and k-d trees of a frame (see ``FrameContext``); ``rng`` subsamples the scan."""
-    tcfg = cfg["terms"]
+    tcfg = cfg.terms
     kp = None
     if frame.keypoints is not None:
         k = np.asarray(frame.keypoints, np.float32).copy()
         k[~np.isfinite(k).all(1)] = 0.0
-        k[k[:, 2] < float(tcfg.get("min_kp_conf", 0.0)), 2] = 0.0
+        k[k[:, 2] < tcfg.min_kp_conf, 2] = 0.0
         if (k[:, 2] > 0).sum() >= 2:
             kp = torch.as_tensor(k)
     scan = np.asarray(frame.scan_world, np.float64).reshape(-1, 3)
     scan = scan[np.isfinite(scan).all(1)]
-    n = int(tcfg.get("scan_points", 0) or 0)
+    n = tcfg.scan_points
     if n and len(scan) > n:
         scan = scan[np.sort(rng.choice(len(scan), n, replace=False))]
     cam_c = prep.camera.center_world
     scan_t = torch.as_tensor(scan, dtype=torch.float32)
-    V = model.faces.max().item() + 1
+    V = model.num_vertices
     nonhead = torch.ones(V, dtype=torch.bool)
     nonhead[model.parts["head"]] = False
     contact = torch.unique(torch.cat([model.parts[p] for p in CONTACT_PARTS]))
     return FrameContext(
         model=model, prep=prep, camera=prep.camera, cfg=cfg, keypoints=kp,
-        kp_weights=T.keypoint_weights(tuple(tcfg.get("kp_zero_weight", T.ZERO_WEIGHT_BODY25))),
+        kp_weights=T.keypoint_weights(tuple(tcfg.kp_zero_weight)),
         scan=scan_t, scan_index=NearestIndex(scan) if len(scan) else None,
         scan_mean_distance=float(np.linalg.norm(scan - cam_c, axis=1).mean()) if len(scan) else 0.0,
         tsv=None, tsv_index=None, camera_center=torch.as_tensor(cam_c, dtype=torch.float32),
@@ -95,15 +98,20 @@ def dense_surface(verts: torch.Tensor, edges: torch.Tensor, faces: torch.Tensor)
 
 
 class Energy:
-    """Weighted sum of a stage's terms. ``weights``: term name -> weight (0 or absent: off)."""
+    """Weighted sum of a stage's terms. ``weights``: term name -> weight (0 or absent: off); a
+    term whose needs the frame does not meet (``term_registry.py``) is off too."""
 
     def __init__(self, ctx: FrameContext, weights: dict, params: dict):
         self.ctx = ctx
-        self.w = {k: float(v) for k, v in weights.items() if float(v) != 0.0}
+        available = {"keypoints": ctx.keypoints is not None, "scan": ctx.scan_index is not None,
+                     "tsv": ctx.tsv is not None, "zone": ctx.freezone is not None}
+        self.w = {k: float(v) for k, v in weights.items()
+                  if float(v) != 0.0 and all(available[n] for n in TERMS[k].needs)}
+        self.terms = [t for t in TERMS.values() if t.name in self.w]  # registry order
         self.params = params
-        self.tcfg = ctx.cfg["terms"]
-        self.vcfg = ctx.cfg.get("visibility", {})
-        self.volume = bool(self.tcfg.get("volume", True))
+        self.tcfg = ctx.cfg.terms
+        self.vcfg = ctx.cfg.visibility
+        self.volume = self.tcfg.volume
         self.limits = ctx.model.joint_limits()
         self.bend = ctx.model.bend_joints()
         self.faces_t = ctx.model.faces
@@ -114,25 +122,14 @@ class Energy:
         self.last_terms: dict = {}
         self.term_seconds: dict = {}
         self.evaluations = 0
-        if ctx.keypoints is None:
-            self.w.pop("keypoints", None)
-        if ctx.scan_index is None:
-            for k in ("s2m", "m2s", "ray"):
-                self.w.pop(k, None)
-        if ctx.tsv is None:
-            self.w.pop("sv2m", None)
-            self.w.pop("m2sv", None)
-        if ctx.freezone is None:
-            self.w.pop("fz", None)
         trees = {}
         if ctx.scan_index is not None:
             trees["m2s"] = ctx.scan_index.tree
         if ctx.tsv_index is not None:
             trees["m2sv"] = ctx.tsv_index.tree
-        depth_mode = self.tcfg.get("nearest", "exact")
-        tsv_mode = ctx.cfg.get("tsv", {}).get("nearest", "exact")
+        depth_mode, tsv_mode = self.tcfg.nearest, ctx.cfg.tsv.nearest
         self.corr = Correspondences({"s2m": depth_mode, "m2s": depth_mode, "sv2m": tsv_mode, "m2sv": tsv_mode},
-                                    int(self.tcfg.get("nearest_k", 8)), trees)
+                                    self.tcfg.nearest_k, trees)
 
     def body_points(self, verts: torch.Tensor) -> torch.Tensor:
         """(P, 3) the points the FZ / TSV terms match: internal points (volume) or vertices."""
@@ -148,12 +145,10 @@ class Energy:
             v = out.vertices[0]
             n = T.vertex_normals(v, self.faces_t)
         self.last_root_vertices = (out.joints[0, 0], v)  # for whoever plans ahead (zone_schedule)
-        need_vis = any(k in self.w for k in ("s2m", "m2s", "ray"))
-        if need_vis:
-            scene_rc = self.ctx.prep.raycaster if self.vcfg.get("scene_occlusion", False) else None
+        if any(t.visibility for t in self.terms):
+            scene_rc = self.ctx.prep.raycaster if self.vcfg.scene_occlusion else None
             vis = T.visible_vertices(v.numpy(), self.ctx.faces_np, n.numpy(), self.ctx.camera.center_world,
-                                     body_raycast=bool(self.vcfg.get("body_raycast", True)),
-                                     scene_raycaster=scene_rc)
+                                     body_raycast=self.vcfg.body_raycast, scene_raycaster=scene_rc)
             vis_t = torch.as_tensor(vis)
             self.vis_idx = torch.nonzero(vis_t).reshape(-1)
             e, f = self.ctx.edges, self.faces_t
@@ -172,7 +167,6 @@ class Energy:
             corr.refresh("m2sv", bp, c.tsv)
 
     def __call__(self) -> torch.Tensor:
-        c, w, tc = self.ctx, self.w, self.tcfg
         clock = time.perf_counter
         secs = self.term_seconds
         t0 = clock()
@@ -181,44 +175,20 @@ class Energy:
         if not bool(torch.isfinite(verts).all()):
             self.evaluations += 1
             return verts.sum() * float("nan")  # the optimiser's guard takes it from here
-        t1 = clock()
-        secs["model"] = secs.get("model", 0.0) + t1 - t0
+        secs["model"] = secs.get("model", 0.0) + clock() - t0
+        ev = Evaluation(self, self.params, verts, body25, out.joints[0])
         vals = {}
-
-        def run(name, fn):
-            if name in w:
+        for term in self.terms:
+            if term.body_points and ev.points is None:
                 s = clock()
-                vals[name] = fn()
-                secs[name] = secs.get(name, 0.0) + clock() - s
-
-        p = self.params
-        run("keypoints", lambda: T.keypoints_2d(c.camera.project(body25), c.keypoints, c.kp_weights, tc["kp_sigma"]))
-        run("pose_prior", lambda: T.pose_prior_term(p["body_pose"], self.limits, tc.get("pose_limit_weight", 100.0)))
-        run("bending", lambda: T.bending_term(p["body_pose"], self.bend))
-        run("shape", lambda: T.shape_term(p["betas"]))
-        sq = self.corr.sq
-        run("s2m", lambda: T.s2m(c.scan, dense_surface(verts, c.edges, self.faces_t)[self.dense_vis_idx], tc["s2m_sigma"],
-                                 sq=lambda x, y: sq("s2m", x, y)))
-        run("m2s", lambda: T.m2s(verts[self.vis_nonhead_idx], c.scan, tc["m2s_sigma"], sq=lambda x, y: sq("m2s", x, y)))
-        run("ray", lambda: T.ray_distance(verts[self.vis_idx], c.camera_center, c.scan_mean_distance))
-        run("sdf", lambda: T.sdf_penetration(verts, c.prep.sdf_lookup))
-        run("contact", lambda: T.contact(verts[c.contact_idx], self.contact_normals, c.prep,
-                                         tc["contact_sigma"], tc["contact_angle_deg"]))
-        if any(k in w for k in ("fz", "sv2m", "m2sv")):
+                ev.points = self.body_points(verts)
+                secs["internal_points"] = secs.get("internal_points", 0.0) + clock() - s
             s = clock()
-            body_pts = self.body_points(verts)
-            secs["internal_points"] = secs.get("internal_points", 0.0) + clock() - s
-            run("fz", lambda: T.free_zone(body_pts, c.freezone, tc["fz_sigma"]))
-            if "sv2m" in w or "m2sv" in w:
-                s = clock()
-                sv, ms = T.tsv_two_sided(body_pts, c.tsv, tc["tsv_sigma"], sq_sv2m=lambda x, y: sq("sv2m", x, y),
-                                         sq_m2sv=lambda x, y: sq("m2sv", x, y))
-                secs["tsv"] = secs.get("tsv", 0.0) + clock() - s
-                vals["sv2m"], vals["m2sv"] = sv, ms
+            vals[term.name] = term.fn(ev)
+            secs[term.name] = secs.get(term.name, 0.0) + clock() - s
         total = verts.new_zeros(())
         for k, v in vals.items():
-            if k in w:
-                total = total + w[k] * v
+            total = total + self.w[k] * v
         self.last_terms = {k: float(v.detach()) for k, v in vals.items()}
         self.evaluations += 1
         return total

@@ -7,7 +7,7 @@ distance for the body's internal points (method-spec C).
 
 A provider implements ``compute(centre_world, frame, prep, current_vertices) -> FreeZone``.
 ``GeometricFreeZone`` (here) derives the zone from geometry alone; the learned network of
-method-spec A (``core.freezone``, ``provider = "fznet"``) plugs into the same protocol.
+``docs/method.md`` (FZNet, ``provider = "fznet"``) plugs into the same protocol.
 """
 from __future__ import annotations
 
@@ -169,34 +169,21 @@ def _frame_depth_map(frame, prep, stride: int) -> np.ndarray:
     return cache[key]
 
 
-GEOMETRIC_KEYS = {"dim", "size", "sdf_margin", "floor_margin", "carve_margin", "stride", "reach"}
-
-
-def make_provider(cfg: dict) -> FreeZoneProvider:
-    """A provider from the ``[freezone]`` config table.
+def make_provider(cfg) -> FreeZoneProvider:
+    """A provider from a ``FreeZoneConfig`` (the ``[freezone]`` table).
 
     ``provider = "geometric"``: ``GeometricFreeZone`` (here). ``provider = "fznet"``: the trained
-    network (``core.freezone.provider.FZNetFreeZone``); the table's keys that only the geometric
-    zone has (``sdf_margin``, ``carve_margin``, ``stride``, ``reach``) are ignored, so
-    ``--set freezone.provider=fznet`` works on any method config. ``reuse_within`` and
-    ``prefetch`` are the fitter's (``zone_schedule.py``: when a zone is computed), not the
-    provider's.
+    network (``core.freezone.provider.FZNetFreeZone``) with the table's grid keys and its own.
+    ``reuse_within`` and ``prefetch`` are the fitter's (``core/fit/zone_schedule.py``: when a
+    zone is computed), not the provider's.
     """
     from ..errors import ParameterError
 
-    cfg = dict(cfg or {})
-    kind = cfg.pop("provider", "geometric")
-    cfg.pop("reuse_within", None)
-    cfg.pop("prefetch", None)
-    if kind == "geometric":
-        unknown = set(cfg) - GEOMETRIC_KEYS
-        if unknown:
-            raise ParameterError(f"unknown [freezone] keys for provider 'geometric': {', '.join(sorted(unknown))}")
-        return GeometricFreeZone(**cfg)
-    if kind == "fznet":
-        from ..freezone.provider import make_fznet_provider
+    args = cfg.provider_args()
+    if cfg.provider == "geometric":
+        return GeometricFreeZone(**args)
+    if cfg.provider == "fznet":
+        from .provider import make_fznet_provider
 
-        for key in GEOMETRIC_KEYS - {"dim", "size", "floor_margin"}:
-            cfg.pop(key, None)
-        return make_fznet_provider(cfg)
-    raise ParameterError(f"free-zone provider '{kind}' is not available (known: geometric, fznet)")
+        return make_fznet_provider(args)
+    raise ParameterError(f"free-zone provider '{cfg.provider}' is not available (known: geometric, fznet)")

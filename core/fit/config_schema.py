@@ -1,0 +1,305 @@
+"""The typed method configuration: every key, its type, its default and its range, in one place.
+
+A method is one TOML file in ``core/fit/configs/`` (read by ``config.py``) that sets what
+differs from the defaults below; ``prox-d`` and ``fz-tsv`` start from ``smplify-d`` with
+``base = "smplify-d"``. Stages are a table of named stages, run in the order the files list
+them (``[stages.body]``, ``[stages.depth]``, ...), and are addressed by name everywhere:
+``stages.scene.weights.fz``, ``warm_start.stages = ["scene", "contact"]``.
+
+Units: keypoint scales in colour pixels, distances in metres, angles in degrees where the key
+says ``_deg``. Every energy term is a mean over its points (``docs/method.md``, "Energy
+terms"), so weights do not depend on point counts.
+
+Term weights are checked against the term registry (``term_registry.py``): a weight named after
+a term that is not registered is an error, and a newly registered term can be weighted at once.
+"""
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+
+from ..errors import ParameterError
+
+PARAMETERS = ("global_orient", "transl", "body_pose", "betas")  # what a stage may optimise
+
+
+def _range(lo=None, hi=None, choices=None) -> dict:
+    return {"lo": lo, "hi": hi, "choices": choices}
+
+
+@dataclass
+class SceneConfig:
+    sdf_dim: int = field(default=128, metadata=_range(16, 512))  # scene SDF grid when computed (cached)
+
+
+@dataclass
+class TermsConfig:
+    """Scales of the robust (Geman-McClure) terms and what they read."""
+
+    kp_sigma: float = field(default=100.0, metadata=_range(1e-6))        # pixels
+    s2m_sigma: float = field(default=0.2, metadata=_range(1e-6))         # metres
+    m2s_sigma: float = field(default=0.5, metadata=_range(1e-6))
+    fz_sigma: float = field(default=0.5, metadata=_range(1e-6))
+    tsv_sigma: float = field(default=0.1, metadata=_range(1e-6))
+    contact_sigma: float = field(default=0.05, metadata=_range(1e-6))
+    contact_angle_deg: float = field(default=45.0, metadata=_range(0.0, 90.0))
+    pose_limit_weight: float = field(default=1000.0, metadata=_range(0.0))  # beyond the joint limits
+    kp_zero_weight: list[int] = field(default_factory=lambda: [1, 8, 9, 12])  # BODY_25 neck, mid-hip, hips
+    min_kp_conf: float = field(default=0.1, metadata=_range(0.0, 1.0))   # keypoints below: ignored
+    # scan <-> body nearest points: "exact" k-d queries per evaluation, or "candidates" (the
+    # k nearest found once per outer step, core/fit/correspondences.py)
+    nearest: str = field(default="exact", metadata=_range(choices=("exact", "candidates")))
+    nearest_k: int = field(default=8, metadata=_range(1, 64))
+    volume: bool = True              # FZ / TSV on the body's internal points (false: on its vertices)
+    scan_points: int = field(default=3000, metadata=_range(0))  # scan subset for the depth terms (0: all)
+
+
+@dataclass
+class VisibilityConfig:
+    body_raycast: bool = True        # "facing the camera" refined by ray casting the body
+    scene_occlusion: bool = False    # vertices hidden by the scene are not matched to the scan
+
+
+@dataclass
+class TSVConfig:
+    """The truncated shadow volume: points just behind the scan along the camera rays."""
+
+    use: bool = False
+    n_points: int = field(default=1024, metadata=_range(1))
+    max_len: float = field(default=0.1, metadata=_range(1e-4, 2.0))   # metres behind the scan
+    step: float = field(default=0.01, metadata=_range(1e-4, 1.0))
+    max_points: int = field(default=3000, metadata=_range(0))         # subset for the terms (0: all)
+    nearest: str = field(default="exact", metadata=_range(choices=("exact", "candidates")))
+
+
+@dataclass
+class FreeZoneConfig:
+    """Where hidden parts may go. The geometric provider's keys, the fitter's schedule keys
+    (``reuse_within``, ``prefetch``: ``zone_schedule.py``), and FZNet's own (None: its default)."""
+
+    provider: str = field(default="geometric", metadata=_range(choices=("geometric", "fznet")))
+    dim: int = field(default=64, metadata=_range(8, 256))      # grid nodes per axis
+    size: float = field(default=2.0, metadata=_range(0.1, 10.0))  # cube side, metres
+    sdf_margin: float = 0.02
+    floor_margin: float = 0.03
+    carve_margin: float = 0.05
+    stride: int = field(default=8, metadata=_range(1, 64))     # depth-image cell, pixels
+    reach: float = field(default=0.4, metadata=_range(0.0))
+    reuse_within: float = field(default=0.03, metadata=_range(0.0))  # keep a zone while the root moved less
+    prefetch: bool = True            # build the next zone in the background (the second core)
+    weights: str | None = None       # FZNet: a .pt path (None: the shipped weights)
+    threshold: float | None = None
+    scene_margin: float | None = None
+    scene_check: str | None = field(default=None, metadata=_range(choices=("network", "sdf", "both")))
+    refine: bool | None = None
+    device: str | None = None
+    threads: int | None = None
+
+    GEOMETRIC = ("dim", "size", "sdf_margin", "floor_margin", "carve_margin", "stride", "reach")
+    FZNET = ("dim", "size", "floor_margin", "weights", "threshold", "scene_margin", "scene_check", "refine",
+             "device", "threads")
+
+    def provider_args(self) -> dict:
+        """The keyword arguments of the configured provider (FZNet's None fields left out)."""
+        names = self.GEOMETRIC if self.provider == "geometric" else self.FZNET
+        return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
+
+
+@dataclass
+class InitWeights:
+    keypoints: float = field(default=1.0, metadata=_range(0.0))      # 2D shoulders and hips
+    depth_prior: float = field(default=1000.0, metadata=_range(0.0))
+
+
+@dataclass
+class InitConfig:
+    """The start of a cold frame: a global orientation and translation from the torso."""
+
+    depth_target: str = field(default="scan", metadata=_range(choices=("scan", "tsv")))
+    max_iter: int = field(default=20, metadata=_range(1))
+    flip_threshold_px: float = field(default=25.0, metadata=_range(0.0))  # shoulders closer: also turned 180 deg
+    yaw_sweep_deg: float = field(default=30.0, metadata=_range(0.0, 360.0))  # headings tried (0: facing only)
+    postures: list[str] = field(default_factory=lambda: ["upright", "supine"],
+                                metadata=_range(choices=("upright", "supine", "prone")))
+    always_flip: bool = True         # also fit the start turned 180 deg; the first stage picks
+    world_up: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
+    screen_iter: int = field(default=0, metadata=_range(0))  # >0: race the starts this many iterations
+    weights: InitWeights = field(default_factory=InitWeights)
+
+
+@dataclass
+class OptimConfig:
+    """L-BFGS (strong-Wolfe line search) in outer steps; visibility is refreshed between them."""
+
+    lr: float = field(default=1.0, metadata=_range(1e-9))
+    max_iter: int = field(default=10, metadata=_range(1))       # iterations per outer step
+    history: int = field(default=100, metadata=_range(1))
+    max_outer: int = field(default=3, metadata=_range(1))       # outer steps per stage
+    rel_tol: float = field(default=1e-4, metadata=_range(0.0))  # stop a stage below this change
+    divergence_factor: float = field(default=100.0, metadata=_range(1.0))  # loss above: restore, flag
+    threads: int = field(default=1, metadata=_range(0, 256))    # torch CPU threads per fit (0: torch's)
+
+
+@dataclass
+class WarmStartConfig:
+    """A frame warm-started from the previous fit runs only these stages."""
+
+    stages: list[str] | None = None   # stage names (None: all)
+    max_outer: int = field(default=2, metadata=_range(1))
+    max_gap: int = field(default=10, metadata=_range(1))        # frames; further apart: cold start
+    freeze: list[str] = field(default_factory=lambda: ["betas"], metadata=_range(choices=PARAMETERS))
+
+
+@dataclass
+class StageConfig:
+    """One named stage: the parameters it optimises and the weights of its terms."""
+
+    optimise: list[str] = field(default_factory=lambda: list(PARAMETERS), metadata=_range(choices=PARAMETERS))
+    weights: dict[str, float] = field(default_factory=dict)    # term name -> weight (0: off)
+    max_iter: int | None = field(default=None, metadata=_range(1))   # None: optim.max_iter
+    max_outer: int | None = field(default=None, metadata=_range(1))  # None: optim's / warm_start's
+
+
+@dataclass
+class MethodConfig:
+    method: str = ""
+    description: str = ""
+    seed: int = field(default=0, metadata=_range(0))   # scan / TSV subsampling seed
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    terms: TermsConfig = field(default_factory=TermsConfig)
+    visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
+    tsv: TSVConfig = field(default_factory=TSVConfig)
+    freezone: FreeZoneConfig = field(default_factory=FreeZoneConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    warm_start: WarmStartConfig = field(default_factory=WarmStartConfig)
+    stages: dict[str, StageConfig] = field(default_factory=dict)
+
+    def stage_list(self, warm: bool = False) -> list[tuple[str, StageConfig]]:
+        """(name, stage) in run order; warm: only ``warm_start.stages``."""
+        if warm and self.warm_start.stages is not None:
+            return [(n, self.stages[n]) for n in self.warm_start.stages]
+        return list(self.stages.items())
+
+    def to_dict(self) -> dict:
+        """Plain nested dicts and lists (for run.json)."""
+        return dataclasses.asdict(self)
+
+
+# -- building and checking ---------------------------------------------------------------------
+def _hints(cls) -> dict:
+    return typing.get_type_hints(cls)
+
+
+def _check_scalar(kind, value, key: str):
+    """``value`` as ``kind`` (int, float, bool, str), or ``ParameterError`` naming ``key``."""
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ParameterError(f"config key '{key}': expected true or false, got {value!r}")
+        return value
+    if kind is int:
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParameterError(f"config key '{key}': expected an integer, got {value!r}")
+        return value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"config key '{key}': expected a number, got {value!r}")
+        value = float(value)
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ParameterError(f"config key '{key}': expected a finite number, got {value!r}")
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            raise ParameterError(f"config key '{key}': expected a string, got {value!r}")
+        return value
+    raise TypeError(kind)
+
+
+def _check_range(value, meta, key: str) -> None:
+    lo, hi, choices = meta.get("lo"), meta.get("hi"), meta.get("choices")
+    if choices is not None and value not in choices:
+        raise ParameterError(f"config key '{key}': {value!r} is not one of {', '.join(map(str, choices))}")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            bounds = (f"from {lo} to {hi}" if lo is not None and hi is not None
+                      else f"at least {lo}" if lo is not None else f"at most {hi}")
+            raise ParameterError(f"config key '{key}': {value!r} is out of range ({bounds})")
+
+
+def convert(hint, value, key: str, meta=None):
+    """``value`` (plain TOML data) as the type ``hint``, checked against ``meta``'s range."""
+    meta = meta or {}
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return convert(inner, value, key, meta)
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            raise ParameterError(f"config key '{key}': expected a table, got {value!r}")
+        return build(hint, value, key)
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise ParameterError(f"config key '{key}': expected a list, got {value!r}")
+        out = [_check_scalar(args[0], v, key) for v in value]
+        for v in out:
+            _check_range(v, meta, key)
+        return out
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ParameterError(f"config key '{key}': expected a table, got {value!r}")
+        return {str(k): convert(args[1], v, f"{key}.{k}", meta) for k, v in value.items()}
+    out = _check_scalar(hint, value, key)
+    _check_range(out, meta, key)
+    return out
+
+
+def build(cls, data: dict, prefix: str = ""):
+    """An instance of dataclass ``cls`` from a dict; unknown keys and bad values name the key."""
+    hints = _hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for k, v in data.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if k not in fields:
+            raise ParameterError(f"config key '{key}': unknown key (known: {', '.join(fields)})")
+        if cls is MethodConfig and k == "stages":
+            if not isinstance(v, dict):
+                raise ParameterError(f"config key '{key}': expected a table of named stages")
+            kwargs[k] = {str(n): build(StageConfig, s if isinstance(s, dict) else _not_table(f"{key}.{n}", s),
+                                       f"{key}.{n}") for n, s in v.items()}
+        else:
+            kwargs[k] = convert(hints[k], v, key, fields[k].metadata)
+    return cls(**kwargs)
+
+
+def _not_table(key, value):
+    raise ParameterError(f"config key '{key}': expected a table, got {value!r}")
+
+
+def validate(cfg: MethodConfig, where: str = "") -> MethodConfig:
+    """Checks across keys: stages exist, weights name registered terms, warm stages exist."""
+    from .term_registry import TERMS
+
+    w = f"{where}: " if where else ""
+    if not cfg.stages:
+        raise ParameterError(f"{w}config needs at least one stage ([stages.<name>])")
+    for name, st in cfg.stages.items():
+        unknown = sorted(set(st.weights) - set(TERMS))
+        if unknown:
+            raise ParameterError(f"{w}config key 'stages.{name}.weights.{unknown[0]}': unknown term "
+                                 f"(known: {', '.join(TERMS)})")
+        for term, weight in st.weights.items():
+            if weight < 0:
+                raise ParameterError(f"{w}config key 'stages.{name}.weights.{term}': {weight!r} is negative")
+    if cfg.warm_start.stages is not None:
+        for n in cfg.warm_start.stages:
+            if n not in cfg.stages:
+                raise ParameterError(f"{w}config key 'warm_start.stages': no stage '{n}' "
+                                     f"(stages: {', '.join(cfg.stages)})")
+    return cfg
