@@ -218,9 +218,9 @@ def load_module(path, name: str | None = None):
 
 
 def panel_recorder():
-    """``tools/render_panel.py``: its ``RecordingLayout`` stands in for ``UILayout`` to run the
+    """``tests/panel_recorder.py``: its ``RecordingLayout`` stands in for ``UILayout`` to run the
     panels' ``draw()`` headless (``record_panels``, ``panel_items``)."""
-    return load_module(ROOT / "tools" / "render_panel.py", "fz_render_panel")
+    return load_module(ROOT / "tests" / "panel_recorder.py", "fz_panel_recorder")
 
 
 def register_from_source(bpy, work: Path) -> None:
