@@ -1,4 +1,4 @@
-"""Evaluation metrics (method-spec section E). All inputs are numpy arrays in the world (scene)
+"""Evaluation metrics (docs/method.md, section E). All inputs are numpy arrays in the world (scene)
 frame, metres.
 
 * ``jpe`` / ``v2v``: mean Euclidean joint / vertex error, mm.

@@ -2,7 +2,7 @@
 registers the extension with the bpy module, runs its operators headless and reports facts.
 
 Why a child process: there is one Blender per process (bpy cannot be restarted), and a process
-that exits with classes still registered can hang (see blender-notes). The child registers the
+that exits with classes still registered can hang. The child registers the
 extension the way Blender installs extensions (a user repository whose folder holds a link named
 ``fz_blender_addon`` to the source folder, then ``addon_utils.enable("bl_ext.dev.fz_blender_addon")``),
 runs every check, unregisters, and writes what it saw to a JSON file; the pytest side

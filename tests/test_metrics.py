@@ -1,4 +1,4 @@
-"""Known-answer tests of core.metrics (method-spec section E)."""
+"""Known-answer tests of core.metrics (docs/method.md, section E)."""
 import numpy as np
 import pytest
 import trimesh

@@ -1,4 +1,4 @@
-"""Known-answer tests of the truncated shadow volume (method-spec section B)."""
+"""Known-answer tests of the truncated shadow volume (docs/method.md, section B)."""
 import numpy as np
 import pytest
 import trimesh

@@ -1,6 +1,6 @@
 """Volume (internal) points: the body's inside as points, for matching volumes, not surfaces.
 
-Method-spec section C. Interpolation pairs are computed once on a model's template at zero
+docs/method.md, section C. Interpolation pairs are computed once on a model's template at zero
 pose: the template is seen from a virtual camera in front of it; up to 1024 visible front
 vertices are chosen by farthest-point sampling; from each, a ray continues along the viewing
 direction through the body, and the back (non-visible) vertex nearest to where it leaves the

@@ -1,2 +1,2 @@
 """Evaluation of fitted results against ground truth: per-frame metrics, tables and plots
-(method-spec E). ``fz eval --data DIR --results OUT_ROOT [--out DIR]``."""
+(docs/method.md, section E). ``fz eval --data DIR --results OUT_ROOT [--out DIR]``."""

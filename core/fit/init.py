@@ -1,11 +1,11 @@
-"""Initial global orientation and translation (method-spec D, camera/orientation init stage).
+"""Initial global orientation and translation (docs/method.md, section D: the initialisation).
 
 The body starts upright (canonical +y -> world up) facing the camera horizontally, its root at the
 depth target (the TSV mean for ours, the scan mean for PROX-D / SMPLify-D, or, without a scan, a
 point on the ray through the 2D torso at a depth guessed from the shoulder width). Orientation
 and translation are then fitted to the 2D shoulders and hips with a prior pulling the root's
 camera depth to the target's. The start heading: with ``init.yaw_sweep_deg`` > 0, the best of a
-coarse sweep of headings about the vertical (one forward pass each; the spec starts facing the
+coarse sweep of headings about the vertical (one forward pass each; the reference starts facing the
 camera only, which cannot reach side views); else facing the camera. When the 2D shoulders are
 closer than the flip threshold (a body seen from the side), the start turned 180 degrees is
 fitted as well (the flip test) and the lower loss wins.
@@ -175,7 +175,7 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
         info["sweep_best"] = {"posture": best_s[1], "yaw_deg": best_s[2], "loss": best_s[0]}
     R_start, yaw = start
     # the flip test: the start turned 180 degrees about the vertical as well -- when the shoulders
-    # are close (the spec), or always with ``init.always_flip`` (2D cannot tell a body from its
+    # are close (as in the reference), or always with ``init.always_flip`` (2D cannot tell a body from its
     # mirror turned about the vertical; the first stage, with every keypoint, decides)
     flip = close or bool(icfg.get("always_flip", False))
     starts = [(R_start, yaw)] + ([(turn_about(R_start, up, np.pi), yaw + 180.0)] if flip else [])

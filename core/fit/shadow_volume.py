@@ -1,4 +1,4 @@
-"""Truncated shadow volume (TSV, method-spec section B): the space just behind the scanned body
+"""Truncated shadow volume (TSV, docs/method.md, section B): the space just behind the scanned body
 surface, seen from the camera, that the body must occupy.
 
 For each (subsampled) scan point p, with camera centre c (both world frame, metres), a ray starts at

@@ -1,4 +1,4 @@
-"""FZNet, the learned free zone (method-spec A).
+"""FZNet, the learned free zone (docs/method.md, section A).
 
 * ``network``   -- ``FZNet`` (two ResNet-PointNet encoders + a DeepSDF-style decoder), ``FZNetConfig``,
   ``fz_loss``;

@@ -165,7 +165,7 @@ def write_model_card(out, metrics: dict, extra_notes: str = "") -> Path:
     s = metrics["settings"]
     lines = [
         "# FZNet — model card", "",
-        "The learned free zone of the method (method-spec A): given the scene around a person and the "
+        "The learned free zone of the method (docs/method.md, section A): given the scene around a person and the "
         "person's partial depth scan, FZNet predicts, on a grid around the pelvis, the signed distance to the "
         "whole (also hidden) body and to the scene; the free zone is where the body may be "
         "(`core/freezone/`, provider `core.freezone.provider.FZNetFreeZone`).", "",

@@ -1,4 +1,4 @@
-"""FZNet training data from any PROX-layout set with ground-truth bodies (method-spec A).
+"""FZNet training data from any PROX-layout set with ground-truth bodies (docs/method.md, section A).
 
 Per frame, centred on the pelvis (``body25_world[8]``, mid_hip; world frame, no scaling):
 

@@ -188,7 +188,7 @@ def _coarse_stride(dim: int) -> int:
 
 
 class FZNetPredictor:
-    """A loaded FZNet plus the input preparation of method-spec A (deterministic: ``seed``).
+    """A loaded FZNet plus the input preparation of docs/method.md, section A (deterministic: ``seed``).
 
     model: an ``FZNet`` or a weights path (None: the shipped weights).
     threads: torch CPU threads while predicting (None: leave as is).

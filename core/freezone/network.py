@@ -1,4 +1,4 @@
-"""FZNet: the free-zone network (method-spec A), torch only.
+"""FZNet: the free-zone network (docs/method.md, section A), torch only.
 
 Two ResNet-PointNet encoders (Occupancy-Networks style) and a DeepSDF-style decoder:
 
@@ -40,7 +40,7 @@ def check_config_keys(cls, d: dict, what: str) -> None:
 
 @dataclass
 class FZNetConfig:
-    """Sizes of the network and of its inputs. The reference sizes (method-spec A) are in
+    """Sizes of the network and of its inputs. The reference's sizes are in
     brackets; the defaults are CPU sizes (see assets/fznet/MODEL_CARD.md for the trade-off).
 
     hidden: ResNet-PointNet hidden width [256]. latent: each encoder's output size [256].
@@ -252,7 +252,7 @@ class FZNet(nn.Module):
 def fz_loss(pred: torch.Tensor, target: torch.Tensor, clamp: float, symmetric: bool = True) -> torch.Tensor:
     """L1 between the clamped prediction and the clamped target, both channels, mean over
     batch x queries x channels. ``symmetric`` (signed distances): clamp to [-clamp, clamp]
-    (DeepSDF's truncation); otherwise min(., clamp) only (method-spec A, unsigned distances)."""
+    (DeepSDF's truncation); otherwise min(., clamp) only (the reference's unsigned distances)."""
     lo = -clamp if symmetric else None
     return (torch.clamp(pred, min=lo, max=clamp) - torch.clamp(target, min=lo, max=clamp)).abs().mean()
 

@@ -2,7 +2,7 @@
 
 ``FZNetFreeZone().compute(centre_world, frame, prep, current_vertices) -> FreeZone``:
 
-1. inputs (method-spec A): scene-surface samples of ``prep``'s mesh inside a 1 m ball around
+1. inputs (docs/method.md, section A): scene-surface samples of ``prep``'s mesh inside a 1 m ball around
    ``centre_world`` (world frame, metres; the pelvis of the current fit) and the masked scan
    ``frame.scan_world``, both relative to the centre;
 2. FZNet on a ``dim``^3 grid of side ``size`` around the centre (coarse-to-fine, see
