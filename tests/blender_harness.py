@@ -2,7 +2,7 @@
 registers the extension with the bpy module, runs its operators headless and reports facts.
 
 Why a child process: there is one Blender per process (bpy cannot be restarted), and a process
-that exits with classes still registered can hang (see blender-notes). The child registers the
+that exits with classes still registered can hang. The child registers the
 extension the way Blender installs extensions (a user repository whose folder holds a link named
 ``fz_blender_addon`` to the source folder, then ``addon_utils.enable("bl_ext.dev.fz_blender_addon")``),
 runs every check, unregisters, and writes what it saw to a JSON file; the pytest side
@@ -218,9 +218,9 @@ def load_module(path, name: str | None = None):
 
 
 def panel_recorder():
-    """``tools/render_panel.py``: its ``RecordingLayout`` stands in for ``UILayout`` to run the
+    """``tests/panel_recorder.py``: its ``RecordingLayout`` stands in for ``UILayout`` to run the
     panels' ``draw()`` headless (``record_panels``, ``panel_items``)."""
-    return load_module(ROOT / "tools" / "render_panel.py", "fz_render_panel")
+    return load_module(ROOT / "tests" / "panel_recorder.py", "fz_panel_recorder")
 
 
 def register_from_source(bpy, work: Path) -> None:
