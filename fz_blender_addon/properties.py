@@ -6,7 +6,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 
 SCENE_ATTR = "fz_fit"  # bpy.types.Scene.<SCENE_ATTR>
 
-# Same names as the command line's ``fz fit --method`` (see contracts.md).
+# The ids of the engine's methods (``core.fit.config.METHODS``), as ``fz fit --method`` takes them.
 METHOD_ITEMS = [
     ("ours", "Ours", "Free-zone / shadow-volume fit (this project's method)"),
     ("prox-d", "PROX-D", "PROX with depth: contact and penetration terms"),

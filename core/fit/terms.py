@@ -1,6 +1,6 @@
-"""The energy terms of SMPLify-D, PROX-D and ours (method-spec C, D), one function each.
+"""The energy terms of SMPLify-D, PROX-D and ours (docs/method.md, sections C and D), one function each.
 
-Every term is a MEAN over its points (method-spec G: sums make weights depend on point counts),
+Every term is a MEAN over its points (docs/method.md, section G: sums make weights depend on point counts),
 returns a 0-d torch tensor and is differentiable w.r.t. the moving (body) inputs. All points are
 world frame, metres, unless a docstring says pixels.
 
@@ -30,7 +30,7 @@ def index_sq(x: torch.Tensor, index: NearestIndex) -> tuple[torch.Tensor, torch.
 
 
 # BODY_25 indices whose 2D keypoint weight is 0 (neck 1, mid-hip 8, hips 9 and 12): OpenPose
-# places them differently from the body models' joints (method-spec D).
+# places them differently from the body models' joints (docs/method.md, section D).
 ZERO_WEIGHT_BODY25 = (1, 8, 9, 12)
 
 
@@ -146,7 +146,7 @@ def body_to_tsv(points: torch.Tensor, tsv_world: torch.Tensor, sigma: float = 0.
 def ray_distance(visible_vertices: torch.Tensor, camera_center: torch.Tensor,
                  scan_mean_distance: float) -> torch.Tensor:
     """Depth consistency along camera rays, m^2: (mean distance of the visible body vertices from
-    the camera - mean distance of the scan points from it)^2. (The method-spec's term is the
+    the camera - mean distance of the scan points from it)^2. (The reference term is the
     signed difference; squared it has a minimum where the two agree instead of pushing the body
     away without bound.)"""
     if len(visible_vertices) == 0:

@@ -3,7 +3,7 @@
 ``FreeZone`` holds the free-zone points (M, 3) (world frame, metres) and a ``DenseGrid`` of the
 unsigned distance to the nearest of them, computed ONCE per stage (a distance transform) and
 read per evaluation by trilinear lookup (O(N), no N x M chamfer). The FZ term robustifies that
-distance for the body's internal points (method-spec C).
+distance for the body's internal points (docs/method.md, section C).
 
 A provider implements ``compute(centre_world, frame, prep, current_vertices) -> FreeZone``.
 ``GeometricFreeZone`` (here) derives the zone from geometry alone; the learned network of
