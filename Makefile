@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 FZ := $(VENV)/bin/fz
 export FZ_CACHE_DIR ?= $(HOME)/.cache/fz_fit
 
-.PHONY: setup demo test bench assets extension dist clean
+.PHONY: setup demo test test-fast lint bench assets extension dist clean
 
 setup: $(VENV)/.fz-ready
 
@@ -22,8 +22,18 @@ $(VENV)/.fz-ready: requirements.txt requirements-dev.txt pyproject.toml
 demo: setup
 	$(FZ) demo --out out/demo
 
-test: setup
+# The whole suite (what CI runs): lint and type check first, then every test.
+test: setup lint
 	$(PY) -m pytest -q
+
+# The edit-test loop: no slow tests, no Blender (about a minute on a quiet 2-core machine).
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow and not blender"
+
+# ruff (lint + import order) on the tree, mypy on the engine; settings in pyproject.toml.
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 
 bench: setup
 	$(PY) benchmarks/bench_body_models.py

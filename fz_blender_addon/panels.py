@@ -42,7 +42,7 @@ class FZ_PT_main(_FZPanel, bpy.types.Panel):
         prefs = get_preferences(context)
         if prefs is not None:
             body = "SMPL-X" if prefs.body_model == "smplx" else "Anny"
-            layout.label(text=f"{body}, {prefs.device.upper()}, {prefs.quality}", icon="PREFERENCES")
+            layout.label(text=f"{body}, {prefs.quality}", icon="PREFERENCES")
 
 
 def _has_data(props) -> bool:

@@ -1,5 +1,6 @@
-"""The extension's preferences (Edit > Preferences > Add-ons > FZ Fit): body model, device, quality,
-and the optional external engine (a Python interpreter the fits run in, with a check button).
+"""The extension's preferences (Edit > Preferences > Add-ons > FZ Fit): body model, quality, and
+the optional external engine (a Python interpreter the fits run in, with a check button). The
+bundled engine runs on the CPU; a GPU is used through an external engine with a CUDA build of torch.
 
 Only Blender glue: the values are handed to the engine by the operators that need them.
 """
@@ -16,10 +17,6 @@ BODY_MODEL_ITEMS = [
     ("anny", "Anny", "Anny body model (default; ships with the extension, no licence files needed)"),
     ("smplx", "SMPL-X", "SMPL-X body model, from your own SMPLX_*.npz files (licence from smpl-x.is.tue.mpg.de)"),
 ]
-DEVICE_ITEMS = [
-    ("cpu", "CPU", "Run the fitting engine on the CPU"),
-    ("cuda", "CUDA", "Run the fitting engine on an NVIDIA GPU (needs a CUDA build of torch)"),
-]
 QUALITY_ITEMS = [
     ("fast", "Fast", "Fewer iterations and samples: a quick look"),
     ("balanced", "Balanced", "The default trade-off between time and accuracy"),
@@ -35,8 +32,6 @@ class FZ_AddonPreferences(bpy.types.AddonPreferences):
     smplx_model_dir: StringProperty(
         name="SMPL-X folder", subtype="DIR_PATH", default="",
         description="Folder holding the SMPL-X model files (SMPLX_NEUTRAL.npz, ...), or one of the files")
-    device: EnumProperty(name="Device", items=DEVICE_ITEMS, default="cpu",
-                         description="Where the fitting engine runs")
     quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="balanced",
                           description="Preset trading fitting time for accuracy")
     external_python: StringProperty(
@@ -54,7 +49,6 @@ class FZ_AddonPreferences(bpy.types.AddonPreferences):
         row.prop(self, "smplx_model_dir")
         if self.body_model == "smplx" and not self.smplx_model_dir:
             layout.label(text="Set the folder of your SMPL-X model files", icon="ERROR")
-        layout.prop(self, "device")
         layout.prop(self, "quality")
         box = layout.box()
         box.label(text="External engine (optional)")

@@ -411,7 +411,7 @@ def regions_work(req: RegionsRequest):
         import torch
 
         from ..core.errors import FitError, FZError
-        from ..core.freezone.geometric import make_provider
+        from ..core.freezone.from_config import make_provider
         from ..core.fit.scene_prep import prepare_scene
         from ..core.fit.shadow_volume import truncated_shadow_volume
 

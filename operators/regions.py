@@ -2,7 +2,7 @@
 
 Centred on the selected fitted body (its root joint at the current frame, when the body has a
 fit there, and its vertices for the free zone's reach), else on the scan's centroid. The free
-zone comes from the provider the method's config names (``core.freezone.geometric.make_provider``:
+zone comes from the provider the method's config names (``core.freezone.from_config.make_provider``:
 geometric, or the learned FZNet when configured), the shadow volume from
 ``core.fit.shadow_volume.truncated_shadow_volume``; both run in a worker thread.
 

@@ -373,9 +373,9 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
             return {
                 "module": enabled["module"],
                 "prefs_idname": type(prefs).bl_idname,
-                "prefs": {k: getattr(prefs, k) for k in ("body_model", "smplx_model_dir", "device", "quality")},
+                "prefs": {k: getattr(prefs, k) for k in ("body_model", "smplx_model_dir", "quality")},
                 "prefs_enums": {k: sorted(i.identifier for i in type(prefs).bl_rna.properties[k].enum_items)
-                                for k in ("body_model", "device", "quality")},
+                                for k in ("body_model", "quality")},
                 "scene_props": {k: getattr(scene.fz_fit, k) for k in ("data_root", "recording", "frames", "method")},
                 "method_enum": sorted(i.identifier for i in scene.fz_fit.bl_rna.properties["method"].enum_items),
                 "operators": {n: hasattr(bpy.types, n) for n in ("FZ_OT_import_scene", "FZ_OT_import_frame")},

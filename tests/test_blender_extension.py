@@ -47,8 +47,8 @@ def test_registers_as_an_extension(facts):
     reg = facts["registration"]
     assert reg["module"] == H.MODULE
     assert reg["prefs_idname"] == H.MODULE  # the top package, computed, not hard-coded
-    assert reg["prefs"] == {"body_model": "anny", "smplx_model_dir": "", "device": "cpu", "quality": "balanced"}
-    assert reg["prefs_enums"] == {"body_model": ["anny", "smplx"], "device": ["cpu", "cuda"],
+    assert reg["prefs"] == {"body_model": "anny", "smplx_model_dir": "", "quality": "balanced"}
+    assert reg["prefs_enums"] == {"body_model": ["anny", "smplx"],
                                   "quality": ["balanced", "best", "fast"]}
     assert reg["scene_props"] == {"data_root": "", "recording": "", "frames": "0", "method": "ours"}
     assert reg["method_enum"] == ["ours", "prox-d", "smplify-d"]

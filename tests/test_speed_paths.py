@@ -90,7 +90,8 @@ def test_anny_rest_cache_gives_the_same_body(anny_model):
 
 def test_free_zone_provider_by_config():
     from core.errors import ParameterError
-    from core.freezone.geometric import GeometricFreeZone, make_provider
+    from core.freezone.from_config import make_provider
+    from core.freezone.geometric import GeometricFreeZone
     from core.freezone.provider import FZNetFreeZone
 
     from core.fit.config import load_config

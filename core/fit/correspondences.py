@@ -61,9 +61,6 @@ def exact_sq(x: torch.Tensor, y: torch.Tensor, tree=None) -> torch.Tensor:
     return ((x - y[idx]) ** 2).sum(-1)
 
 
-PAIRS = ("s2m", "m2s", "sv2m", "m2sv")
-
-
 class Correspondences:
     """The nearest-point queries of one stage's energy.
 

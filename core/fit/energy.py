@@ -81,20 +81,7 @@ def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameCont
         scan_mean_distance=float(np.linalg.norm(scan - cam_c, axis=1).mean()) if len(scan) else 0.0,
         tsv=None, tsv_index=None, camera_center=torch.as_tensor(cam_c, dtype=torch.float32),
         contact_idx=contact, nonhead=nonhead, faces_np=model.faces.cpu().numpy(),
-        edges=unique_edges(model.faces), flags=flags)
-
-
-def unique_edges(faces: torch.Tensor) -> torch.Tensor:
-    """(E, 2) long unique undirected edges of a triangle mesh (F, 3)."""
-    e = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).sort(dim=1).values
-    return torch.unique(e, dim=0)
-
-
-def dense_surface(verts: torch.Tensor, edges: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    """(V + E + F, 3) surface samples of a posed mesh: vertices, edge midpoints, face centroids
-    (about 4x the vertex density, so scan -> body distances are not floored by the vertex
-    spacing of a coarse mesh). Differentiable."""
-    return torch.cat([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]]), verts[faces].mean(1)])
+        edges=T.unique_edges(model.faces), flags=flags)
 
 
 class Energy:
@@ -158,7 +145,7 @@ class Energy:
         self.contact_normals = n[self.ctx.contact_idx]
         c, corr = self.ctx, self.corr
         if "s2m" in self.w and corr.uses_candidates("s2m"):
-            corr.refresh("s2m", c.scan, dense_surface(v, c.edges, self.faces_t)[self.dense_vis_idx])
+            corr.refresh("s2m", c.scan, T.dense_surface(v, c.edges, self.faces_t)[self.dense_vis_idx])
         if "m2s" in self.w and corr.uses_candidates("m2s"):
             corr.refresh("m2s", v[self.vis_nonhead_idx], c.scan)
         if ("sv2m" in self.w or "m2sv" in self.w) and corr.uses_candidates("sv2m", "m2sv"):

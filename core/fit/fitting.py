@@ -24,7 +24,7 @@ from ..body.volume_points import internal_points
 from ..errors import FitError
 from ..threads import torch_threads
 from . import init as fit_init
-from ..freezone.geometric import make_provider
+from ..freezone.from_config import make_provider
 from .optimizer import run_stage
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context

@@ -149,7 +149,3 @@ def prepare_scene(scene, camera: Camera | None = None, calibration=None, sdf_dim
         _CACHE[key] = prep
     return prep
 
-
-def clear_cache() -> None:
-    """Forget the per-process ScenePrep cache."""
-    _CACHE.clear()

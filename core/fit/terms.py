@@ -172,6 +172,19 @@ def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
 
 
+def unique_edges(faces: torch.Tensor) -> torch.Tensor:
+    """(E, 2) long unique undirected edges of a triangle mesh (F, 3)."""
+    e = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).sort(dim=1).values
+    return torch.unique(e, dim=0)
+
+
+def dense_surface(verts: torch.Tensor, edges: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """(V + E + F, 3) surface samples of a posed mesh: vertices, edge midpoints, face centroids
+    (about 4x the vertex density, so scan -> body distances are not floored by the vertex
+    spacing of a coarse mesh). Differentiable."""
+    return torch.cat([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]]), verts[faces].mean(1)])
+
+
 def visible_vertices(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray,
                      camera_center: np.ndarray, body_raycast: bool = True,
                      scene_raycaster=None, eps: float = 0.01) -> np.ndarray:

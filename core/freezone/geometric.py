@@ -167,23 +167,3 @@ def _frame_depth_map(frame, prep, stride: int) -> np.ndarray:
     if key not in cache:
         cache[key] = depth_map(observed_points_cam(frame, prep), prep.camera, stride)
     return cache[key]
-
-
-def make_provider(cfg) -> FreeZoneProvider:
-    """A provider from a ``FreeZoneConfig`` (the ``[freezone]`` table).
-
-    ``provider = "geometric"``: ``GeometricFreeZone`` (here). ``provider = "fznet"``: the trained
-    network (``core.freezone.provider.FZNetFreeZone``) with the table's grid keys and its own.
-    ``reuse_within`` and ``prefetch`` are the fitter's (``core/fit/zone_schedule.py``: when a
-    zone is computed), not the provider's.
-    """
-    from ..errors import ParameterError
-
-    args = cfg.provider_args()
-    if cfg.provider == "geometric":
-        return GeometricFreeZone(**args)
-    if cfg.provider == "fznet":
-        from .provider import make_fznet_provider
-
-        return make_fznet_provider(args)
-    raise ParameterError(f"free-zone provider '{cfg.provider}' is not available (known: geometric, fznet)")

@@ -5,7 +5,7 @@ noise: visible joints get a few pixels of noise and high confidence; joints hidd
 get more noise, low confidence and are often dropped (0, 0, 0); now and then the left and
 right sides are swapped (OpenPose's classic failure, more frequent on back views).
 
-Visible ratio (documented in the README): the fraction of the body's *self-visible* vertices
+Visible ratio (docs/method.md, section E): the fraction of the body's *self-visible* vertices
 (those the depth camera would see with the scene removed) that it still sees with the scene
 present. 1 = nothing hidden by furniture, 0 = fully hidden. It ranges over [0, 1] whatever the
 viewpoint, unlike the raw fraction of all vertices (at most about a half, the body's front).
