@@ -21,9 +21,13 @@ import datetime
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import TYPE_CHECKING, Callable, Iterator
 
 from .config_schema import MethodConfig
+
+if TYPE_CHECKING:  # types only: importing them costs a fit nothing, but not at import time
+    from ..data.prox import ProxDataset
+    from .batch import FrameOutcome
 
 
 @dataclass
@@ -52,7 +56,7 @@ class FitRun:
     """A checked request: the dataset, the config, the frame names, what is already done."""
 
     request: FitRequest
-    dataset: object            # core.data.ProxDataset
+    dataset: ProxDataset
     config: MethodConfig
     names: list
     done: list                 # frames already fitted in ``out``
@@ -71,7 +75,7 @@ class FitEvent:
     done: int
     total: int
     message: str
-    outcome: object = None     # batch.FrameOutcome
+    outcome: FrameOutcome | None = None
     warnings: list = field(default_factory=list)  # the scene's problems, which flag every fit
 
 
@@ -97,7 +101,7 @@ def open_run(request: FitRequest, dataset=None) -> FitRun:
         names = ds.select(rec, request.frames)
     out = Path(request.out) if request.out else None
     done = already_done(out, rec, names) if out is not None else []
-    if done and not (request.resume or request.overwrite):
+    if out is not None and done and not (request.resume or request.overwrite):
         raise FZError(f"{out / rec}: {len(done)} of the {len(names)} selected frame(s) are already fitted "
                       f"(e.g. {done[0]}); use --resume to skip them or --overwrite to replace them")
     return FitRun(request, ds, cfg, names, done, out)

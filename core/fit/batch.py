@@ -16,6 +16,9 @@ from typing import Callable, Iterator
 import numpy as np
 import torch
 
+from .config_schema import MethodConfig
+from .fitting import FitResult
+
 REPORTED_FLAGS = ("diverged", "outside_scene", "no_2d", "no_depth", "no_keypoints", "empty_scan")
 
 
@@ -25,7 +28,7 @@ class FrameOutcome:
 
     name: str
     status: str
-    result: object = None  # FitResult when fitted
+    result: FitResult | None = None  # when fitted
     message: str = ""
     warm: bool = False
     flags: list = field(default_factory=list)
@@ -65,7 +68,7 @@ def _read_params(out: Path, recording: str, name: str):
     return {k: torch.as_tensor(np.asarray(v, np.float32)).reshape(1, -1) for k, v in fit.get("model_params", {}).items()}
 
 
-def fit_recording(ds, recording: str, names: list[str], cfg: dict, model, out=None, resume: bool = False,
+def fit_recording(ds, recording: str, names: list[str], cfg: MethodConfig, model, out=None, resume: bool = False,
                   overwrite: bool = False, warm_start: bool = True, prep=None,
                   should_stop: Callable[[], bool] | None = None) -> Iterator[FrameOutcome]:
     """Fit ``names`` (frames of ``recording`` in ``ds``, a ``ProxDataset``) with method config ``cfg``.

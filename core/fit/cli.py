@@ -65,7 +65,7 @@ def run(args) -> int:
             tqdm.write(f"fz fit: {args.recording}/{outcome.name}: {outcome.message}"
                        + (f"; flags: {', '.join(outcome.flags)}" if outcome.status == "failed" and outcome.flags else ""),
                        file=sys.stderr)
-        if outcome.status == "fitted":
+        if outcome.status == "fitted" and outcome.result is not None:
             times.append(outcome.result.timings.get("total", 0.0))
         bar.update(1)
     bar.close()
