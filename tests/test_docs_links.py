@@ -144,3 +144,32 @@ def test_the_checks_catch_what_they_should(tmp_path):
         "docs/a.png", "b.md#c", "https://e.org"]
     assert [rx.pattern for rx in FORBIDDEN if rx.search("as in issue #7")] != []
     assert not any(rx.search("C# and section C") for rx in FORBIDDEN)
+
+
+def code_files() -> list[Path]:
+    """The project's source and config files (what a reader opens next to the docs)."""
+    out = [ROOT / "batch_fit.py", ROOT / "__init__.py", ROOT / "Makefile", ROOT / "pyproject.toml"]
+    for top in ("core", "fz_blender_addon", "operators", "benchmarks", "tools", "tests", "assets"):
+        out += sorted(p for p in (ROOT / top).rglob("*") if p.suffix in (".py", ".toml", ".md"))
+    return [p for p in out if p.is_file()]
+
+
+def test_code_names_only_paths_that_exist():
+    """Comments and docstrings cite files of the repository that are there (``core/x.py``)."""
+    tops = top_level()
+    this = Path(__file__).resolve()
+    missing = []
+    for f in code_files():
+        if f.resolve() == this:  # its own known-answer examples
+            continue
+        for p in repo_paths(f.read_text(encoding="utf-8"), tops):
+            if not (ROOT / p).exists() and not p.startswith(("out/", "data/", "build/", "dist/")):
+                missing.append(f"{f.relative_to(ROOT)}: {p}")
+    assert not missing, "paths named in code that do not exist:\n" + "\n".join(sorted(set(missing)))
+
+
+def test_code_cites_nothing_outside_the_repository():
+    this = Path(__file__).resolve()
+    found = [f"{f.relative_to(ROOT)}: {m.group(0)}" for f in code_files() if f.resolve() != this
+             for rx in FORBIDDEN[:4] for m in rx.finditer(f.read_text(encoding="utf-8"))]
+    assert not found, "citations of documents outside the repository:\n" + "\n".join(found)
