@@ -21,6 +21,7 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -47,7 +48,7 @@ def evaluate_free_zone(weights, data, idx, dim: int = 64, size: float = 2.0, thr
     pred = FZNetPredictor(weights)
     cfg = pred.config
     pthr = threshold if pred_threshold is None else float(pred_threshold)
-    rows = []
+    rows: list[dict[str, Any]] = []
     it = list(idx)
     if progress:
         from tqdm import tqdm

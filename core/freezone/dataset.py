@@ -248,7 +248,6 @@ def build_cache(roots, cfg: DataConfig | None = None, cache_folder=None, frame_s
                 progress: bool = True, rebuild: bool = False) -> Path:
     """Precompute the per-frame arrays of every frame with ground truth in the PROX-layout sets
     ``roots`` (one path or a list) into one ``.npz``; returns its path (reused when present)."""
-    from ..data.prox import ProxDataset
     from ..data.atomic import atomic_write_bytes
     from ..geometry.sdf import cached_scene_sdf
     from ..paths import cache_dir
@@ -262,9 +261,11 @@ def build_cache(roots, cfg: DataConfig | None = None, cache_folder=None, frame_s
     if total == 0:
         raise InputFileError(Path(roots[0]) / "ground_truth", "no frames with ground truth (ground_truth/<rec>/<frame>.npz)")
     rng = np.random.default_rng(seed)
-    arr = {k: [] for k in ("scene_pts", "scan_pts", "scan_count", "body_verts", "body_surf", "centre", "frame_rec",
-                           "visible_ratio")}
-    names, types, rec_names = [], [], []
+    arr: dict[str, list] = {k: [] for k in ("scene_pts", "scan_pts", "scan_count", "body_verts", "body_surf", "centre",
+                                            "frame_rec", "visible_ratio")}
+    names: list[str] = []
+    types: list[str] = []
+    rec_names: list[str] = []
     sdf_vals, sdf_shape, sdf_min, sdf_spacing, floor = [], [], [], [], []
     faces_ref, skipped = None, []
     bar = None
@@ -377,6 +378,27 @@ class FZNetData:
             "visible_ratio", "frame_names", "scene_types", "rec_names", "sdf_values", "sdf_offsets", "sdf_shape",
             "sdf_min", "sdf_spacing", "floor_z", "meta")
 
+    # the arrays of the cache file, one attribute per key of KEYS (set by ``__init__``)
+    scene_pts: np.ndarray
+    scan_pts: np.ndarray
+    scan_count: np.ndarray
+    body_verts: np.ndarray
+    body_surf: np.ndarray
+    body_faces: np.ndarray
+    centre: np.ndarray
+    frame_rec: np.ndarray
+    visible_ratio: np.ndarray
+    frame_names: np.ndarray
+    scene_types: np.ndarray
+    rec_names: np.ndarray
+    sdf_values: np.ndarray
+    sdf_offsets: np.ndarray
+    sdf_shape: np.ndarray
+    sdf_min: np.ndarray
+    sdf_spacing: np.ndarray
+    floor_z: np.ndarray
+    meta: dict   # the JSON header, decoded by ``__init__``
+
     def __init__(self, path, cfg: DataConfig | None = None):
         self.path = Path(path)
         try:
@@ -390,7 +412,7 @@ class FZNetData:
             raise InputFileError(self.path, f"cannot read the FZNet cache ({e})") from e
         self.meta = json.loads(str(self.meta))
         self.cfg = cfg or DataConfig.from_dict(self.meta["config"])
-        self._grids = {}
+        self._grids: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def __len__(self) -> int:
         return len(self.frame_names)

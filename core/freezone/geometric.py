@@ -11,7 +11,8 @@ A provider implements ``compute(centre_world, frame, prep, current_vertices) -> 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -28,7 +29,8 @@ class FreeZone:
 
     points: np.ndarray
     field: DenseGrid | None
-    info: dict = field(default_factory=dict)
+    # dataclasses.field spelled out: the attribute ``field`` above shadows the bare name here
+    info: dict = dataclasses.field(default_factory=dict)
 
     def distance(self, points_world: torch.Tensor) -> torch.Tensor:
         """(..., 3) torch world points -> (...) distance to the free zone (0 inside), trilinear,
@@ -119,7 +121,7 @@ class GeometricFreeZone:
         lo, hi = c - self.size / 2.0, c + self.size / 2.0
         nodes = grid_points(lo, hi, self.dim)
         free = nodes[:, 2] > prep.floor_z + self.floor_margin
-        info = {"after_floor": int(free.sum())}
+        info: dict[str, float] = {"after_floor": int(free.sum())}
         # carve the space the depth camera sees as empty
         zbuf = _frame_depth_map(frame, prep, self.stride)
         idx = np.flatnonzero(free)

@@ -20,9 +20,10 @@ which is exactly the concatenation but (latent + 3) / 3 times cheaper for those 
 """
 from __future__ import annotations
 
-
 import math
 from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import cast
 
 import torch
 from torch import nn
@@ -170,6 +171,8 @@ class Decoder(nn.Module):
     ``width``, layer ``skip_at`` takes [previous, latent, xyz], ReLU + dropout after each hidden
     layer (dropout only in training), a weight-norm output layer width -> out_dim, tanh."""
 
+    freqs: torch.Tensor  # a buffer (register_buffer), declared for the type checker
+
     def __init__(self, latent_dim: int, width: int, layers: int, skip_at: int, dropout: float, out_dim: int = 2,
                  pe_freqs: int = 0):
         super().__init__()
@@ -207,9 +210,9 @@ class Decoder(nn.Module):
         x = None
         for i, layer in enumerate(self.hidden):
             if i == 0:
-                x = self._input_layer(layer, latent, xyz, None)
+                x = self._input_layer(cast(WNLinear, layer), latent, xyz, None)
             elif i == self.skip_at:
-                x = self._input_layer(layer, latent, xyz, x)
+                x = self._input_layer(cast(WNLinear, layer), latent, xyz, x)
             else:
                 x = layer(x)
             x = F.relu(x)
@@ -222,6 +225,10 @@ class FZNet(nn.Module):
     """The free-zone network. Inputs and queries: (B, N, 3) pelvis-centred coordinates in the
     world frame's axes, metres. ``forward`` -> (B, Q, 2): signed distance to the body and to the
     scene (see module docstring)."""
+
+    # set by ``inference.load_fznet`` on a loaded model: the weights file's info block and path
+    info: dict
+    weights_path: Path
 
     def __init__(self, config: FZNetConfig | None = None):
         super().__init__()

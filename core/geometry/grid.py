@@ -23,6 +23,12 @@ class GridGeometry:
     """Where the nodes of a grid are, for any class with ``values`` (D, D, D, ...) and ``grid_min``
     / ``grid_max`` (3,) world frame, metres (see the module docstring)."""
 
+    # declared for the type checker only (this class is no dataclass, so these are no fields);
+    # the subclasses define and fill them
+    values: np.ndarray
+    grid_min: np.ndarray
+    grid_max: np.ndarray
+
     @property
     def dim(self) -> int:
         """Number of nodes per axis, D."""
