@@ -18,6 +18,7 @@ def load_body_model(name: str = "anny", progress=None, **kwargs) -> BodyModel:
     key = (name, tuple(sorted((k, str(v)) for k, v in kwargs.items())))
     if key in _cache:
         return _cache[key]
+    model: BodyModel
     if name == "anny":
         from .anny_model import AnnyBody
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from .. import paths
-from ..errors import InputFileError, ParameterError
+from ..errors import InputFileError
 from .base import BODY25_NAMES, BodyModel, BodyOutput
 from .rotations import axis_angle_to_matrix
 
@@ -138,6 +138,13 @@ class AnnyBody(BodyModel):
     """The default body model. See the module docstring for parameters and frames."""
 
     name = "anny"
+
+    # buffers, declared for the type checker
+    _bone_index: torch.Tensor
+    _to_canon: torch.Tensor
+    _kp_regressor: torch.Tensor
+    # ((betas shape, dtype, bytes), rest model) of the last no-grad ``betas`` (``_rest_model``)
+    _rest_cache: tuple[tuple, dict[str, torch.Tensor]] | None
 
     def __init__(self, topology: str = DEFAULT_TOPOLOGY, progress=None, _raw_model=None):
         super().__init__()

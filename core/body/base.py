@@ -21,6 +21,7 @@ Model-specific extras (SMPL-X hands, jaw, expression) are keyword arguments with
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
@@ -68,7 +69,15 @@ class BodyModel(torch.nn.Module):
         body_joint_names: names of the optimisable body joints, in ``body_pose`` order.
         joint_names: names of the rows of ``BodyOutput.joints``.
         parts: dict part name -> (K,) int64 vertex indices, for every name in ``PART_NAMES``.
+        volume_pairs: (P, 2) int64 front / back vertex pairs the internal points interpolate
+            (``volume_points.py``).
     """
+
+    # set by every subclass (``faces`` and ``volume_pairs`` as buffers); declared, not assigned,
+    # here, so ``register_buffer`` can create them
+    faces: torch.Tensor
+    parts: dict[str, torch.Tensor]
+    volume_pairs: torch.Tensor
 
     name: str = "abstract"
     num_betas: int = 0
@@ -119,7 +128,8 @@ class BodyModel(torch.nn.Module):
         return batch or 1
 
     # -- evaluation ------------------------------------------------------------------------
-    def forward(self, **params) -> BodyOutput:  # pragma: no cover - abstract
+    # (*args: Any, **params: Any): subclasses name the parameters they accept
+    def forward(self, *args: Any, **params: Any) -> BodyOutput:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def rest_mesh(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -23,13 +23,19 @@ import numpy as np
 import torch
 
 from ..errors import InputFileError, ParameterError
-from .rotations import axis_angle_to_matrix
-from .volume_points import cached_volume_pairs
 from .base import PART_NAMES, BodyModel, BodyOutput
+from .rotations import axis_angle_to_matrix
 from .smplx_joints import (
-    BODY25_FROM_JOINTS, BODY_JOINT_NAMES, JOINT_NAMES, KEYPOINT_VERTICES, NUM_FACE_LANDMARKS,
-    NUM_FACES, NUM_JOINTS, NUM_VERTICES,
+    BODY25_FROM_JOINTS,
+    BODY_JOINT_NAMES,
+    JOINT_NAMES,
+    KEYPOINT_VERTICES,
+    NUM_FACE_LANDMARKS,
+    NUM_FACES,
+    NUM_JOINTS,
+    NUM_VERTICES,
 )
+from .volume_points import cached_volume_pairs
 
 GENDERS = ("neutral", "male", "female")
 NUM_HAND_JOINTS = 15
@@ -228,15 +234,15 @@ def rigid_transforms(rot: torch.Tensor, joints: torch.Tensor, parents: list[int]
     point ``x`` moving rigidly with joint ``j`` goes to ``world_rot[j] @ x + offsets[j]``
     (root rotation about the root joint, no global translation).
     """
-    world_rot = [rot[:, 0]]
-    posed = [joints[:, 0]]
+    rots = [rot[:, 0]]
+    heads = [joints[:, 0]]
     for j in range(1, len(parents)):
         p = parents[j]
         bone = (joints[:, j] - joints[:, p]).unsqueeze(-1)                 # (B, 3, 1)
-        world_rot.append(world_rot[p] @ rot[:, j])
-        posed.append(posed[p] + (world_rot[p] @ bone).squeeze(-1))
-    world_rot = torch.stack(world_rot, 1)
-    posed = torch.stack(posed, 1)
+        rots.append(rots[p] @ rot[:, j])
+        heads.append(heads[p] + (rots[p] @ bone).squeeze(-1))
+    world_rot = torch.stack(rots, 1)
+    posed = torch.stack(heads, 1)
     offsets = posed - (world_rot @ joints.unsqueeze(-1)).squeeze(-1)
     return world_rot, posed, offsets
 
@@ -350,6 +356,17 @@ class SMPLXBody(BodyModel):
     """
 
     name = "smplx"
+
+    # buffers (``_register_arrays``), declared for the type checker
+    v_template: torch.Tensor
+    shapedirs: torch.Tensor
+    posedirs: torch.Tensor
+    J_regressor: torch.Tensor
+    lbs_weights: torch.Tensor
+    keypoint_vertices: torch.Tensor
+    body25_index: torch.Tensor
+    lmk_faces_idx: torch.Tensor
+    lmk_bary_coords: torch.Tensor
 
     def __init__(self, model_path, gender: str = "neutral", num_betas: int = 10,
                  num_expression: int = 10, use_pca: bool = False, num_pca_comps: int = 12,
