@@ -10,6 +10,7 @@ Frames: world (scene, z up for PROX), colour camera (OpenCV: x right, y down, z 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -17,7 +18,7 @@ import torch
 from ..errors import ParameterError
 
 # The real PROX Kinect colour intrinsics (used when no calibration is given).
-PROX_COLOR = dict(fx=1060.53, fy=1060.38, cx=951.30, cy=536.77, width=1920, height=1080)
+PROX_COLOR: dict[str, Any] = dict(fx=1060.53, fy=1060.38, cx=951.30, cy=536.77, width=1920, height=1080)
 
 
 @dataclass(eq=False)

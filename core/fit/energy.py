@@ -10,17 +10,23 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from ..body.base import CONTACT_PARTS
+from ..body.base import CONTACT_PARTS, BodyModel
 from ..body.volume_points import internal_points
 from ..geometry.nearest import NearestIndex
 from . import terms as T
 from .config_schema import MethodConfig
 from .correspondences import Correspondences
 from .term_registry import TERMS, Evaluation
+
+if TYPE_CHECKING:
+    from ..freezone.geometric import FreeZone
+    from .camera import Camera
+    from .scene_prep import ScenePrep
 
 
 @dataclass(eq=False)
@@ -33,9 +39,9 @@ class FrameContext:
     contact_idx: (C,) long body vertices of the contact parts; nonhead: (V,) bool.
     """
 
-    model: object
-    prep: object
-    camera: object
+    model: BodyModel
+    prep: ScenePrep
+    camera: Camera
     cfg: MethodConfig
     keypoints: torch.Tensor | None
     kp_weights: torch.Tensor
@@ -48,8 +54,8 @@ class FrameContext:
     contact_idx: torch.Tensor
     nonhead: torch.Tensor
     faces_np: np.ndarray
-    edges: torch.Tensor = None
-    freezone: object = None
+    edges: torch.Tensor
+    freezone: FreeZone | None = None
     flags: list = field(default_factory=list)
 
 
@@ -105,7 +111,7 @@ class Energy:
         self.vis_idx = torch.zeros(0, dtype=torch.long)
         self.dense_vis_idx = torch.zeros(0, dtype=torch.long)
         self.vis_nonhead_idx = torch.zeros(0, dtype=torch.long)
-        self.contact_normals = None
+        self.contact_normals: torch.Tensor | None = None   # set by ``refresh``
         self.last_terms: dict = {}
         self.term_seconds: dict = {}
         self.evaluations = 0

@@ -12,6 +12,8 @@ fitted as well (the flip test) and the lower loss wins.
 """
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 import torch
 
@@ -178,7 +180,8 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     # mirror turned about the vertical; the first stage, with every keypoint, decides)
     flip = close or icfg.always_flip
     starts = [(R_start, yaw)] + ([(turn_about(R_start, up, np.pi), yaw + 180.0)] if flip else [])
-    tried, best, fitted = [], None, []
+    tried, fitted = [], []
+    best: tuple[dict, float, float] | None = None   # (params, loss, yaw_deg) of the best start
     seconds, evals = 0.0, 0
     for Rs, y in starts:
         q = _init_params(ctx.model, Rs, target, base)
@@ -191,7 +194,7 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
         fitted.append((loss_q, q))
         if best is None or loss_q < best[1]:
             best = (q, loss_q, y)
-    p, loss, chosen = best
+    p, loss, chosen = cast(tuple[dict, float, float], best)   # set: ``starts`` is never empty
     info.update(fitted=True, loss=loss, evaluations=evals, seconds=seconds, flip_tested=close, starts=tried,
                 chosen_yaw_deg=float(chosen), flipped=bool(close and chosen != yaw))
     if flip:

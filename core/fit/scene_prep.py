@@ -15,12 +15,19 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from ..errors import ParameterError
 from .camera import Camera
+
+if TYPE_CHECKING:
+    from ..data.types import Calibration
+    from ..geometry.grid import DenseGrid
+    from ..geometry.nearest import NearestIndex
+    from ..geometry.raycast import RayCaster
 
 log = logging.getLogger(__name__)
 
@@ -43,12 +50,12 @@ class ScenePrep:
     faces: np.ndarray
     normals: np.ndarray
     camera: Camera
-    sdf: object
-    nearest: object
-    raycaster: object
+    sdf: DenseGrid
+    nearest: NearestIndex
+    raycaster: RayCaster
     floor_z: float
     bounds: tuple
-    calibration: object = None
+    calibration: Calibration | None = None
     warnings: list = field(default_factory=list)
     flags: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)

@@ -17,11 +17,12 @@ A new term is one function with ``@register_term("name")`` and a weight in a met
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable, Protocol, cast
 
 import torch
 
 from . import terms as T
+from .correspondences import Correspondences
 
 NEEDS = ("keypoints", "scan", "tsv", "zone")
 
@@ -54,6 +55,22 @@ def unregister_term(name: str) -> None:
     TERMS.pop(name, None)
 
 
+class EnergyState(Protocol):
+    """What the terms read of an ``Energy`` (``energy.py``, which imports this module): the frame
+    context ``ctx`` (a ``FrameContext``), the correspondences, the pose-prior data, the faces and
+    the visibility refreshed once per outer step (``contact_normals`` None until the first one)."""
+
+    ctx: Any
+    corr: Correspondences
+    limits: torch.Tensor
+    bend: dict
+    faces_t: torch.Tensor
+    vis_idx: torch.Tensor
+    dense_vis_idx: torch.Tensor
+    vis_nonhead_idx: torch.Tensor
+    contact_normals: torch.Tensor | None
+
+
 @dataclass
 class Evaluation:
     """One evaluation of a stage's energy. World frame, metres.
@@ -61,10 +78,10 @@ class Evaluation:
     energy: the ``Energy`` (frame context ``ctx``, visibility indices, correspondences).
     params: name -> (1, n) tensors. verts: (V, 3). body25: (25, 3). joints: (J, 3) the model's
     skeleton (row 0 the root). points: (P, 3) the FZ / TSV body points, set before the first term
-    that reads them.
+    that reads them (those registered with ``body_points``, which therefore take it as set).
     """
 
-    energy: object
+    energy: EnergyState
     params: dict
     verts: torch.Tensor
     body25: torch.Tensor
@@ -131,20 +148,21 @@ def _sdf(ev: Evaluation):
 @register_term("contact")
 def _contact(ev: Evaluation):
     c, tc = ev.ctx, ev.terms_cfg
-    return T.contact(ev.verts[c.contact_idx], ev.energy.contact_normals, c.prep, tc.contact_sigma,
-                     tc.contact_angle_deg)
+    # contact_normals: set by Energy.refresh, which the optimiser runs before every outer step
+    normals = cast(torch.Tensor, ev.energy.contact_normals)
+    return T.contact(ev.verts[c.contact_idx], normals, c.prep, tc.contact_sigma, tc.contact_angle_deg)
 
 
 @register_term("fz", needs=("zone",), body_points=True)
 def _fz(ev: Evaluation):
-    return T.free_zone(ev.points, ev.ctx.freezone, ev.terms_cfg.fz_sigma)
+    return T.free_zone(cast(torch.Tensor, ev.points), ev.ctx.freezone, ev.terms_cfg.fz_sigma)
 
 
 @register_term("sv2m", needs=("tsv",), body_points=True)
 def _sv2m(ev: Evaluation):
-    return T.tsv_to_body(ev.points, ev.ctx.tsv, ev.terms_cfg.tsv_sigma, sq=ev.sq("sv2m"))
+    return T.tsv_to_body(cast(torch.Tensor, ev.points), ev.ctx.tsv, ev.terms_cfg.tsv_sigma, sq=ev.sq("sv2m"))
 
 
 @register_term("m2sv", needs=("tsv",), body_points=True)
 def _m2sv(ev: Evaluation):
-    return T.body_to_tsv(ev.points, ev.ctx.tsv, ev.terms_cfg.tsv_sigma, sq=ev.sq("m2sv"))
+    return T.body_to_tsv(cast(torch.Tensor, ev.points), ev.ctx.tsv, ev.terms_cfg.tsv_sigma, sq=ev.sq("m2sv"))
