@@ -28,7 +28,7 @@ def to_uint8_rgb(image, background=BACKGROUND) -> np.ndarray:
         a = np.repeat(a[:, :, None], 3, axis=2)
     if a.ndim != 3 or a.shape[2] not in (3, 4):
         raise ParameterError(f"image must be (H, W), (H, W, 3) or (H, W, 4), got {a.shape}")
-    f = a.astype(np.float64) / 255.0 if a.dtype == np.uint8 else np.clip(a.astype(np.float64), 0.0, 1.0)
+    f: np.ndarray = a.astype(np.float64) / 255.0 if a.dtype == np.uint8 else np.clip(a.astype(np.float64), 0.0, 1.0)
     if f.shape[2] == 4:
         bg = np.asarray(background, np.float64)[:3] / 255.0
         f = f[:, :, :3] * f[:, :, 3:] + bg * (1.0 - f[:, :, 3:])
@@ -55,7 +55,7 @@ def resize(image, width: int, height: int) -> np.ndarray:
     from PIL import Image
 
     img = Image.fromarray(to_uint8_rgb(image))
-    return np.asarray(img.resize((int(width), int(height)), Image.BOX if img.width > width else Image.BILINEAR))
+    return np.asarray(img.resize((int(width), int(height)), Image.Resampling.BOX if img.width > width else Image.Resampling.BILINEAR))
 
 
 def text_cell(lines, width: int, height: int, background=BACKGROUND, color=LABEL_COLOR) -> np.ndarray:
@@ -114,7 +114,7 @@ def compose_grid(cells, col_labels=None, row_labels=None, gap: int = 4, backgrou
     canvas = Image.new("RGB", (width, height), tuple(background))
     draw = ImageDraw.Draw(canvas)
     y = top + gap
-    boxes = [[None] * ncols for _ in imgs]
+    boxes: list[list[tuple[int, int, int, int] | None]] = [[None] * ncols for _ in imgs]
     for ri, r in enumerate(imgs):
         x = left + gap
         for ci, c in enumerate(r):

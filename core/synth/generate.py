@@ -20,10 +20,10 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
@@ -31,8 +31,8 @@ import torch
 
 from ..data.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ..errors import FZError
-from ..geometry.raycast import RayCaster
 from ..geometry.grid import DenseGrid, grid_points
+from ..geometry.raycast import RayCaster
 from ..geometry.sdf import save_prox_sdf
 from . import detections, kinect, poses, scenes
 
@@ -171,7 +171,8 @@ def _npz(**arrays) -> bytes:
 def _ply(vertices, faces) -> bytes:
     import trimesh
 
-    return trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply")
+    # a binary PLY: trimesh's export returns bytes for it (its annotation covers every format)
+    return cast(bytes, trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply"))
 
 
 def generate(out, config: SynthConfig, model=None, progress=True, overwrite=False) -> list[dict]:
@@ -191,7 +192,8 @@ def generate(out, config: SynthConfig, model=None, progress=True, overwrite=Fals
     atomic_write_json(out / "calibration" / "Color.json", color_json)
     atomic_write_json(out / "calibration" / "IR.json", ir_json)
     jobs = [(t, i) for t in config.scene_types for i in range(config.recordings_per_type)]
-    rows, caches = [], {}
+    rows: list[dict] = []
+    caches: dict = {}
     t_start, n_frames = time.time(), 0
     bar = tqdm(jobs, desc="fz synth", unit="rec", disable=not progress)
     for rec_idx, (stype, i) in enumerate(bar):

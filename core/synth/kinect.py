@@ -141,7 +141,7 @@ def mask_errors(mask: np.ndarray, rng, level: float) -> np.ndarray:
     spurious blobs at the border. ``mask`` (H, W) bool; level 0 = exact."""
     if level <= 0 or not mask.any():
         return mask
-    m = mask.astype(np.uint8)
+    m: np.ndarray = mask.astype(np.uint8)
     k = int(rng.integers(-6, 7) * min(level, 1.5))
     if k:
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(k) + 1, 2 * abs(k) + 1))
@@ -150,7 +150,8 @@ def mask_errors(mask: np.ndarray, rng, level: float) -> np.ndarray:
     for _ in range(int(rng.integers(0, 4))):
         i = rng.integers(len(ys))
         r = int(rng.integers(5, 25))
-        cv2.circle(m, (int(xs[i]), int(ys[i])), r, int(rng.random() < 0.5), -1)
+        # a scalar colour (OpenCV takes one for a one-channel image); the stubs want a sequence
+        cv2.circle(m, (int(xs[i]), int(ys[i])), r, int(rng.random() < 0.5), -1)  # type: ignore[call-overload]
     return m.astype(bool)
 
 
