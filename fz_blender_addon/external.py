@@ -145,7 +145,15 @@ class ExternalOutcome:
 
 
 def fit_command(run: ExternalRun) -> list[str]:
-    """The child's command line: ``<python> -m core.cli fit ...`` (see ``core/fit/cli.py``)."""
+    """The child's command line: ``<python> -m core.cli fit ...`` (see ``core/fit/cli.py``).
+    The frames go as names separated by commas: the child's ``--frames`` reads a value that
+    names a frame as that name (never as an index), so ``00001`` stays frame 00001."""
+    from ..core.errors import ParameterError
+
+    odd = [n for n in run.names if "," in n or n != n.strip()]
+    if odd:
+        raise ParameterError(f"frame name {odd[0]!r} cannot be passed to the external engine (a comma or "
+                             "surrounding spaces in it)")
     cmd = [run.python, "-m", "core.cli", "fit", "--data", str(run.data_root), "--recording", run.recording,
            "--frames", ",".join(run.names), "--method", run.method, "--out", str(run.out),
            "--resume" if run.resume else "--overwrite", "--no-progress", "--body-model", run.body_model]

@@ -235,14 +235,14 @@ def _no_person_message(ds, recording: str, name: str, flags) -> str:
 
 
 def _read_back(out: Path, recording: str, name: str) -> tuple[dict, dict, float, list]:
-    """(params, metrics, seconds, flags) of a frame already in a results folder."""
+    """(params, metrics, seconds, flags) of a frame already in a results folder; the pkl is read
+    without running code (``read_fit_params``: a planted file raises "not a results file")."""
     import json
 
-    from ..core.data import read_fit
+    from ..core.data import read_fit_params
     from ..core.data.writer import fit_paths
 
-    fit = read_fit(Path(out) / recording / "results" / name)
-    params = {k: np.asarray(v, np.float32).reshape(1, -1) for k, v in fit.get("model_params", {}).items()}
+    params = read_fit_params(Path(out) / recording / "results" / name)
     try:
         rec = json.loads(fit_paths(out, recording, name)["metrics"].read_text())
     except (OSError, ValueError):

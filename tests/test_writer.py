@@ -42,7 +42,7 @@ def _files(root):
 def test_round_trip(tmp_path):
     verts, faces = _mesh()
     params = _anny_params()
-    metrics = {"pm_mm": np.float32(4.5), "nc": 0.97, "undefined": float("nan"),
+    metrics = {"status": "ok", "pm_mm": np.float32(4.5), "nc": 0.97, "undefined": float("nan"),
                "timings_s": {"stage1": 1.5}, "flags": ["no_keypoints"], "per_joint": np.arange(3)}
     paths = write_fit(tmp_path, REC, FRAME, params, verts, faces, metrics, "anny")
     assert paths == fit_paths(tmp_path, REC, FRAME)
@@ -87,23 +87,23 @@ def test_smplx_params_fill_prox_keys(tmp_path):
 
 def test_refuses_to_overwrite(tmp_path):
     verts, faces = _mesh()
-    write_fit(tmp_path, REC, FRAME, _anny_params(), verts, faces, {"run": 1}, "anny")
+    write_fit(tmp_path, REC, FRAME, _anny_params(), verts, faces, {"status": "ok", "run": 1}, "anny")
     pkl = fit_paths(tmp_path, REC, FRAME)["pkl"]
     before = pkl.read_bytes()
     with pytest.raises(FZError) as e:
         write_fit(tmp_path, REC, FRAME, _anny_params(), verts * 2, faces, {"run": 2}, "anny")
     assert str(pkl) in str(e.value)
     assert pkl.read_bytes() == before
-    write_fit(tmp_path, REC, FRAME, _anny_params(), verts * 2, faces, {"run": 2}, "anny", overwrite=True)
-    assert json.loads(fit_paths(tmp_path, REC, FRAME)["metrics"].read_text()) == {"run": 2}
+    write_fit(tmp_path, REC, FRAME, _anny_params(), verts * 2, faces, {"status": "ok", "run": 2}, "anny", overwrite=True)
+    assert json.loads(fit_paths(tmp_path, REC, FRAME)["metrics"].read_text()) == {"status": "ok", "run": 2}
     np.testing.assert_allclose(read_fit_mesh(fit_paths(tmp_path, REC, FRAME)["mesh"])[0], verts * 2)
-    # a lone metrics file (e.g. from an interrupted run) also blocks without overwrite
+    # a lone metrics file (a failed frame, an interrupted run) is not a result: it is replaced
     other = "s001_frame_00002__00.00.00.062"
     fit_paths(tmp_path, REC, other)["metrics"].parent.mkdir(parents=True, exist_ok=True)
-    fit_paths(tmp_path, REC, other)["metrics"].write_text("{}")
+    fit_paths(tmp_path, REC, other)["metrics"].write_text('{"status": "failed"}')
     assert not is_done(tmp_path, REC, other)
-    with pytest.raises(FZError, match="already exists"):
-        write_fit(tmp_path, REC, other, _anny_params(), verts, faces, {}, "anny")
+    write_fit(tmp_path, REC, other, _anny_params(), verts, faces, {"status": "ok"}, "anny")
+    assert is_done(tmp_path, REC, other)
 
 
 @pytest.mark.parametrize("bad", ["param_nan", "param_inf", "vertex_nan"])
@@ -205,7 +205,7 @@ def test_read_fit_errors(tmp_path):
 def test_is_done(tmp_path):
     verts, faces = _mesh()
     assert not is_done(tmp_path, REC, FRAME)
-    write_fit(tmp_path, REC, FRAME, _anny_params(), verts, faces, {}, "anny")
+    write_fit(tmp_path, REC, FRAME, _anny_params(), verts, faces, {"status": "ok"}, "anny")
     assert is_done(tmp_path, REC, FRAME)
     fit_paths(tmp_path, REC, FRAME)["mesh"].unlink()
     assert not is_done(tmp_path, REC, FRAME)

@@ -9,7 +9,8 @@ from .frames import iter_frames, select_frames
 from .keypoints import read_openpose_json
 from .prox import ProxDataset, read_body_mask, read_color_image, read_depth_image
 from .types import Calibration, CameraIntrinsics, Frame, Scene, SDFGrid
-from .writer import PROX_SHAPES, fit_paths, is_done, read_fit, read_fit_mesh, write_fit
+from .writer import (PROX_SHAPES, NotAResultsFile, ResultExists, fit_paths, frame_status, is_done, read_fit,
+                     read_fit_mesh, read_fit_params, remove_fit, write_fit)
 
 __all__ = [
     "atomic_write_bytes", "atomic_write_json", "atomic_write_text",
@@ -19,5 +20,6 @@ __all__ = [
     "read_openpose_json",
     "ProxDataset", "read_body_mask", "read_color_image", "read_depth_image",
     "Calibration", "CameraIntrinsics", "Frame", "Scene", "SDFGrid",
-    "PROX_SHAPES", "fit_paths", "is_done", "read_fit", "read_fit_mesh", "write_fit",
+    "PROX_SHAPES", "NotAResultsFile", "ResultExists", "fit_paths", "frame_status", "is_done", "read_fit",
+    "read_fit_mesh", "read_fit_params", "remove_fit", "write_fit",
 ]

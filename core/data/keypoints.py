@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import InputFileError
 from .calibration import read_json
 
+MAX_KEYPOINT_BYTES = 16 * 1024 * 1024  # an OpenPose file of a crowd is a few hundred kB
 MIN_CONF = 0.1  # keypoints below this confidence do not count when picking a person
 _PARTS = {  # output name -> (OpenPose key, rows)
     "pose": ("pose_keypoints_2d", 25),
@@ -86,10 +87,11 @@ def read_openpose_json(path, mask: np.ndarray | None = None) -> dict:
     "hand_right": (21, 3) | None, "face": (70, 3) | None, "gender": str | None,
     "num_people": int, "person_index": int | None, "flags": list[str]}``;
     flags hold ``no_keypoints`` (nobody detected) or ``multiple_people``.
-    Raises ``InputFileError`` naming the file when it is missing or malformed.
+    Raises ``InputFileError`` naming the file when it is missing, malformed, larger than 16 MB,
+    nested more than 32 levels deep or holds an integer of more than 40 digits.
     """
     path = Path(path)
-    data = read_json(path)
+    data = read_json(path, max_bytes=MAX_KEYPOINT_BYTES)
     if not isinstance(data, dict) or not isinstance(data.get("people"), list):
         raise InputFileError(path, "not an OpenPose keypoint file (no 'people' list)")
     people = [_parse_person(p, path, i) for i, p in enumerate(data["people"])]

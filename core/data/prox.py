@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputFileError, ParameterError
-from .calibration import load_calibration, read_json
+from .calibration import check_rotation, load_calibration, read_json
 from .depth import depth_png_to_metres, depth_to_color_scan
 from .frames import select_frames
 from .keypoints import read_openpose_json
@@ -36,15 +36,70 @@ _SCENE_RE = re.compile(r"^(.+?)_\d")
 
 
 # -- image files ---------------------------------------------------------------------------
-def _imread(path: Path, flags: int) -> np.ndarray:
-    """``cv2.imread`` that also works with non-ASCII paths; errors name the file."""
+MAX_IMAGE_BYTES = 64 * 1024 * 1024  # a PROX colour jpg is ~0.3 MB, a depth or mask png well under 1 MB
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # colour type -> channels (3: palette, decoded to 3)
+
+
+def image_header(data: bytes, path: Path) -> tuple[int, int, int, int]:
+    """(width, height, bits per sample, channels) from a PNG's IHDR or a JPEG's SOF marker,
+    read from the encoded bytes without decoding any pixel. ``InputFileError`` naming the file
+    when it is neither a PNG nor a JPEG, or its header is broken."""
+    if data[:8] == _PNG_SIGNATURE:
+        if len(data) < 26 or data[12:16] != b"IHDR":
+            raise InputFileError(path, "broken PNG header")
+        width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        return width, height, data[24], _PNG_CHANNELS.get(data[25], 0)
+    if data[:2] == b"\xff\xd8":
+        i = 2
+        while i + 4 <= len(data):
+            if data[i] != 0xFF:
+                raise InputFileError(path, "broken JPEG header")
+            marker = data[i + 1]
+            if marker == 0xFF:  # fill byte
+                i += 1
+                continue
+            if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
+                i += 2
+                continue
+            length = int.from_bytes(data[i + 2:i + 4], "big")
+            if marker in _JPEG_SOF:
+                if i + 10 > len(data):
+                    break
+                bits = data[i + 4]
+                height, width = int.from_bytes(data[i + 5:i + 7], "big"), int.from_bytes(data[i + 7:i + 9], "big")
+                return width, height, bits, data[i + 9]
+            if marker in (0xD9, 0xDA) or length < 2:  # end of image / start of scan before any frame header
+                break
+            i += 2 + length
+        raise InputFileError(path, "broken JPEG header (no frame size found)")
+    raise InputFileError(path, "cannot decode the image (not a PNG or JPEG file)")
+
+
+def _imread(path: Path, flags: int, size: tuple[int, int] | None = None, what: str = "image",
+            sample: tuple[int, int] | None = None) -> np.ndarray:
+    """``cv2.imread`` that also works with non-ASCII paths; errors name the file. With ``size``
+    ((width, height)) and ``sample`` ((bits per sample, channels)), the image's header is checked
+    first, so a file of the wrong size or type is refused before a single pixel is decoded."""
     if not path.is_file():
         raise InputFileError(path, "file not found")
     try:
+        nbytes = path.stat().st_size
+        if nbytes > MAX_IMAGE_BYTES:
+            raise InputFileError(path, f"{nbytes} bytes, too large for a {what}")
         data = np.fromfile(str(path), dtype=np.uint8)
     except OSError as e:
         raise InputFileError(path, f"cannot read ({e})") from e
-    image = cv2.imdecode(data, flags) if data.size else None
+    if data.size == 0:
+        raise InputFileError(path, "cannot decode the image (empty file)")
+    width, height, bits, channels = image_header(data[:1 << 20].tobytes(), path)
+    if size is not None and (width, height) != tuple(size):
+        raise InputFileError(path, f"{what} is {width}x{height}, expected {size[0]}x{size[1]}")
+    if sample is not None and (bits, channels) != tuple(sample):
+        raise InputFileError(path, f"{what} must be {sample[1]}-channel {sample[0]}-bit, "
+                                   f"got {channels} channel(s) of {bits}-bit samples")
+    image = cv2.imdecode(data, flags)
     if image is None:
         raise InputFileError(path, "cannot decode the image (unreadable or not an image)")
     return image
@@ -59,7 +114,7 @@ def _check_size(path: Path, image: np.ndarray, size: tuple[int, int], what: str)
 def read_color_image(path) -> np.ndarray:
     """A colour jpg -> (1080, 1920, 3) uint8 RGB, mirrored."""
     path = Path(path)
-    bgr = _imread(path, cv2.IMREAD_COLOR)
+    bgr = _imread(path, cv2.IMREAD_COLOR, COLOR_SIZE, "colour image")
     _check_size(path, bgr, COLOR_SIZE, "colour image")
     return np.ascontiguousarray(cv2.flip(bgr, 1)[:, :, ::-1])
 
@@ -68,7 +123,7 @@ def read_depth_image(path) -> np.ndarray:
     """A Kinect depth png (uint16, value / 8 / 1000 = metres) -> (424, 512) float32 metres,
     mirrored; 0 where there is no depth."""
     path = Path(path)
-    raw = _imread(path, cv2.IMREAD_UNCHANGED)
+    raw = _imread(path, cv2.IMREAD_UNCHANGED, DEPTH_SIZE, "depth image", sample=(16, 1))
     if raw.ndim != 2 or raw.dtype != np.uint16:
         chans = 1 if raw.ndim == 2 else raw.shape[2]
         raise InputFileError(path, f"depth image must be single-channel 16-bit, got {chans} channel(s) of {raw.dtype}")
@@ -82,7 +137,7 @@ def read_body_mask(path) -> np.ndarray:
     PROX: grayscale, ``cv2.threshold(., 254, 255, THRESH_BINARY)``, body where the result is 0.
     """
     path = Path(path)
-    gray = _imread(path, cv2.IMREAD_GRAYSCALE)
+    gray = _imread(path, cv2.IMREAD_GRAYSCALE, COLOR_SIZE, "body mask")
     _check_size(path, gray, COLOR_SIZE, "body mask")
     binary = cv2.threshold(gray, MASK_THRESHOLD, 255, cv2.THRESH_BINARY)[1]
     return cv2.flip(binary, 1) == 0
@@ -116,6 +171,11 @@ def read_mesh_file(path) -> tuple[np.ndarray, np.ndarray]:
     vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float32).reshape(-1, 3)
     if len(faces) == 0 or len(vertices) == 0:
         raise InputFileError(path, "the scene mesh has no triangles")
+    bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
+    if bad:
+        raise InputFileError(path, f"{bad} of the mesh's {len(vertices)} vertices have non-finite coordinates")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise InputFileError(path, f"faces index vertices outside 0..{len(vertices) - 1}")
     return vertices, faces
 
 
@@ -125,6 +185,7 @@ def read_cam2world(path) -> np.ndarray:
     mat = _float_array(read_json(path), (4, 4), path, "cam2world")
     if not np.allclose(mat[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
         raise InputFileError(path, f"cam2world's last row is {mat[3].tolist()}, expected [0, 0, 0, 1]")
+    check_rotation(mat[:3, :3], path, "cam2world's rotation")
     return mat
 
 
@@ -189,9 +250,10 @@ class ProxDataset:
         return list(self._frames[recording])
 
     def select(self, recording: str, spec) -> list[str]:
-        """Frame names chosen by ``spec``: ``0`` (the first frame; any integer is an index),
-        ``start:stop:step`` over the sorted list, or comma-separated names (see
-        ``frames.select_frames``). ``ParameterError`` on a bad spec or unknown name."""
+        """Frame names chosen by ``spec``: a frame's name (always read as a name when a frame
+        has it), ``#N`` / ``#start:stop:step`` (indices into the sorted list), ``start:stop:step``
+        or a plain integer (indices, when no frame is named so), or comma-separated items of
+        these (see ``frames.select_frames``). ``ParameterError`` on a bad spec or unknown name."""
         names = self.frames(recording)
         if not names:
             raise InputFileError(self.recording_dir(recording) / "Color", "the recording has no frames")
@@ -216,7 +278,7 @@ class ProxDataset:
         scan in the colour-camera and world frames.
 
         An empty mask is not an error: the frame gets the flag ``empty_mask`` and an empty
-        scan. Missing/unreadable/wrong-sized files raise ``InputFileError`` naming the file.
+        scan; a mask that covers the whole image gets the warning flag ``full_mask``. Missing/unreadable/wrong-sized files raise ``InputFileError`` naming the file.
         """
         names = self.frames(recording)
         if frame_name not in names:
@@ -231,6 +293,8 @@ class ProxDataset:
         flags = list(kp["flags"])
         if not mask.any():
             flags.append("empty_mask")
+        elif mask.all():
+            flags.append("full_mask")  # every pixel is "body": the mask is most likely inverted or blank
         scan_cam, scan_colors = depth_to_color_scan(depth, mask, calib, color)
         if mask.any() and len(scan_cam) == 0:
             flags.append("empty_scan")
@@ -276,9 +340,14 @@ class ProxDataset:
             values = np.load(npy, allow_pickle=False)
         except (OSError, ValueError) as e:
             raise InputFileError(npy, f"cannot read the SDF ({e})") from e
+        if values.dtype.kind not in "biuf":
+            raise InputFileError(npy, f"holds {values.dtype} values, expected floats")
         if values.size != dim ** 3:
             raise InputFileError(npy, f"has {values.size} values, expected dim^3 = {dim ** 3} (dim from {meta_path.name})")
         values = values.astype(np.float32).reshape(dim, dim, dim)
+        bad = int(np.count_nonzero(~np.isfinite(values)))
+        if bad:
+            raise InputFileError(npy, f"{bad} of the SDF's {values.size} values are not finite")
         return SDFGrid(values=values, grid_min=grid_min, grid_max=grid_max, dim=dim)
 
     def load_scene(self, scene_name: str) -> Scene:

@@ -131,7 +131,7 @@ class Frame:
     scan_colors: (N, 3) float32 RGB in [0, 1] (PROX's pink when the colour is not loaded).
     scan_world: (N, 3) float32, metres, world frame (``cam2world`` applied to ``scan_cam``).
     flags: conditions found while loading: ``no_keypoints``, ``multiple_people``,
-    ``empty_mask``, ``empty_scan``.
+    ``empty_mask``, ``full_mask`` (the mask covers the whole image), ``empty_scan``.
     scene: the scene name of the recording.
     cam2world: (4, 4) float64 colour camera -> world, the one used for ``scan_world``.
     """

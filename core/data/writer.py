@@ -54,8 +54,43 @@ def fit_paths(out_root, recording: str, frame: str) -> dict[str, Path]:
 
 
 def is_done(out_root, recording: str, frame: str) -> bool:
-    """True when all three result files of the frame exist."""
-    return all(p.is_file() for p in fit_paths(out_root, recording, frame).values())
+    """True when the frame holds a complete successful fit: its metrics JSON says
+    ``"status": "ok"`` and its pkl and ply exist. A failed frame (only its JSON, status
+    ``failed``) or the leftovers of an interrupted write are not done."""
+    paths = fit_paths(out_root, recording, frame)
+    if not (paths["pkl"].is_file() and paths["mesh"].is_file()):
+        return False
+    return frame_status(out_root, recording, frame) == "ok"
+
+
+def frame_status(out_root, recording: str, frame: str) -> str | None:
+    """The ``status`` of a frame's metrics JSON (``"ok"``, ``"failed"``), or None when there is
+    no readable metrics JSON."""
+    from .calibration import read_json
+
+    try:
+        record = read_json(fit_paths(out_root, recording, frame)["metrics"], max_bytes=16 * 1024 * 1024)
+    except FZError:
+        return None
+    status = record.get("status") if isinstance(record, dict) else None
+    return status if isinstance(status, str) else None
+
+
+def remove_fit(out_root, recording: str, frame: str, keep_metrics: bool = False) -> None:
+    """Delete a frame's result files, the pkl (the 'done' marker) first; missing ones are fine.
+    ``keep_metrics``: leave the metrics JSON (it is about to be replaced atomically)."""
+    paths = fit_paths(out_root, recording, frame)
+    for key in ("pkl", "mesh") + (() if keep_metrics else ("metrics",)):
+        try:
+            paths[key].unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as e:
+            raise FZError(f"{paths[key]}: cannot remove the old result ({e})") from e
+
+
+class ResultExists(FZError):
+    """A frame already holds a complete fit and the call was not asked to replace it."""
 
 
 def _to_numpy(name: str, value) -> np.ndarray:
@@ -135,9 +170,11 @@ def write_fit(out_root, recording: str, frame: str, params: dict, vertices_world
     null). body_model_name: e.g. ``"anny"`` or ``"smplx"``.
 
     Raises ``FitError`` (nothing written) when a parameter or vertex is not finite,
-    ``ParameterError`` on wrong shapes, and ``FZError`` naming the file when a result exists
-    and ``overwrite`` is False, or when a file cannot be written (files of this frame written
-    by the failed call are removed again).
+    ``ParameterError`` on wrong shapes, ``ResultExists`` (an ``FZError`` naming the file) when
+    the frame holds a complete fit (``is_done``) and ``overwrite`` is False, and ``FZError``
+    naming the file when a file cannot be written (files of this frame written by the failed
+    call are removed again). The leftovers of a failed or interrupted fit (a failed metrics JSON,
+    a mesh without pkl) are replaced without ``overwrite``: they are not a result.
     """
     paths = fit_paths(out_root, recording, frame)
     if not isinstance(params, dict):
@@ -149,11 +186,9 @@ def write_fit(out_root, recording: str, frame: str, params: dict, vertices_world
         "metrics": json.dumps(_json_safe(dict(metrics or {})), indent=2, allow_nan=False) + "\n",
         "pkl": pickle.dumps(_prox_dict(arrays, body_model_name), protocol=pickle.HIGHEST_PROTOCOL),
     }
-    existing = [p for p in paths.values() if p.exists()]
-    if existing and not overwrite:
-        raise FZError(f"{existing[0]}: a result already exists (use overwrite to replace it, or resume to skip it)")
-    if paths["pkl"].exists():
-        paths["pkl"].unlink()  # the 'done' marker goes first, comes back last
+    if not overwrite and is_done(out_root, recording, frame):
+        raise ResultExists(f"{paths['pkl']}: a result already exists (use overwrite to replace it, or resume to skip it)")
+    remove_fit(out_root, recording, frame, keep_metrics=True)  # the 'done' marker goes first, comes back last
     _write_all(paths, payloads)
     return paths
 
@@ -178,11 +213,85 @@ def _write_all(paths: dict[str, Path], payloads: dict) -> None:
         written.append(paths[key])
 
 
-def read_fit(path) -> dict:
-    """Load a ``000.pkl`` written by ``write_fit`` (or by PROX) as a dict.
+# What a results pickle may refer to: numpy's array / dtype rebuilders (numpy 1 and 2 names) and
+# the bytes helper of protocol-2 pickles. Anything else (os.system, builtins.eval, a class of
+# some package...) means the file is not a results file, and it is refused before it can run.
+_PICKLE_GLOBALS = {
+    ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+    ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
+    ("numpy", "ndarray"), ("numpy", "dtype"), ("_codecs", "encode"),
+}
+MAX_RESULT_BYTES = 64 * 1024 * 1024  # a results pkl is a few kB; refuse anything huge up front
+_ARRAY_KINDS = "biuf"  # booleans, integers, floats: PROX's keys and the model's parameters
 
-    ``path`` is the pkl file or its ``results/<frame>`` folder. ``InputFileError`` naming
-    the file when it is missing or unreadable.
+
+class NotAResultsFile(InputFileError):
+    """A file in a results folder that is not a fit ``write_fit`` (or PROX) wrote."""
+
+    def __init__(self, path, problem: str):
+        super().__init__(path, f"not a results file ({problem})")
+
+
+def _numpy_global(module: str, name: str):
+    import importlib
+    import warnings
+
+    for mod in (module, module.replace("numpy._core", "numpy.core"), module.replace("numpy.core", "numpy._core")):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)  # numpy 2's numpy.core alias
+                return getattr(importlib.import_module(mod), name)
+        except (ImportError, AttributeError):
+            continue
+    raise pickle.UnpicklingError(f"{module}.{name} is not available in this numpy")
+
+
+class _ResultUnpickler(pickle.Unpickler):
+    """Unpickles plain data only: dicts, lists, tuples, strings, numbers and numpy arrays.
+    ``find_class`` admits the names of ``_PICKLE_GLOBALS`` and nothing else, so no reduce of a
+    planted file can reach a callable that does something."""
+
+    def find_class(self, module, name):
+        if (module, name) in _PICKLE_GLOBALS:
+            if module == "_codecs":
+                import codecs
+
+                return codecs.encode
+            return _numpy_global(module, name)
+        raise pickle.UnpicklingError(f"it refers to {module}.{name}")
+
+    def persistent_load(self, pid):
+        raise pickle.UnpicklingError("it refers to an external object")
+
+
+def _check_plain(value, path: Path, where: str, depth: int = 0) -> None:
+    """Only the value types a results dict holds, at most a few levels deep."""
+    if depth > 8:
+        raise NotAResultsFile(path, f"{where} is nested too deeply")
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in _ARRAY_KINDS:
+            raise NotAResultsFile(path, f"{where} is an array of {value.dtype}")
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise NotAResultsFile(path, f"{where} has a key of type {type(k).__name__}")
+            _check_plain(v, path, f"{where}.{k}" if where else k, depth + 1)
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_plain(v, path, f"{where}[{i}]", depth + 1)
+    elif not (value is None or isinstance(value, (bool, int, float, str, bytes, np.generic))):
+        raise NotAResultsFile(path, f"{where} is a {type(value).__name__}")
+
+
+def read_fit(path) -> dict:
+    """Load a ``000.pkl`` written by ``write_fit`` (or by PROX) as a dict, without running code.
+
+    ``path`` is the pkl file or its ``results/<frame>`` folder. The pickle is read by a
+    restricted unpickler that builds numpy arrays (bool / int / float), dicts, lists, strings and
+    numbers only. ``InputFileError`` naming the file when it is missing or unreadable;
+    ``NotAResultsFile`` (an ``InputFileError``: "not a results file (...)") when it refers to
+    anything else, e.g. a planted payload, which is then never called.
     """
     path = Path(path)
     if path.is_dir():
@@ -190,13 +299,36 @@ def read_fit(path) -> dict:
     if not path.is_file():
         raise InputFileError(path, "file not found")
     try:
+        size = path.stat().st_size
+        if size > MAX_RESULT_BYTES:
+            raise NotAResultsFile(path, f"{size} bytes, a results file has a few kB")
         with open(path, "rb") as f:
-            data = pickle.load(f)
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError) as e:
-        raise InputFileError(path, f"cannot read the fit ({e})") from e
+            data = _ResultUnpickler(f).load()
+    except pickle.UnpicklingError as e:
+        raise NotAResultsFile(path, str(e)) from None
+    except (OSError, EOFError, ValueError, TypeError, IndexError, KeyError, MemoryError, RecursionError) as e:
+        raise InputFileError(path, f"cannot read the fit ({type(e).__name__}: {e})") from None
     if not isinstance(data, dict):
-        raise InputFileError(path, f"expected a dict, got {type(data).__name__}")
+        raise NotAResultsFile(path, f"expected a dict, got {type(data).__name__}")
+    _check_plain(data, path, "")
     return data
+
+
+def read_fit_params(path) -> dict[str, np.ndarray]:
+    """The model's parameters of a fit (``model_params`` of ``read_fit``): name -> (1, n) float32,
+    finite. ``NotAResultsFile`` / ``InputFileError`` naming the file otherwise."""
+    path = Path(path)
+    fit = read_fit(path)
+    raw = fit.get("model_params")
+    if not isinstance(raw, dict) or not raw:
+        raise NotAResultsFile(path / "000.pkl" if path.is_dir() else path, "no 'model_params' dict")
+    out = {}
+    for k, v in raw.items():
+        arr = np.asarray(v)
+        if not isinstance(v, np.ndarray) or arr.dtype.kind not in "iuf" or arr.size == 0 or not np.all(np.isfinite(arr)):
+            raise NotAResultsFile(path, f"model_params.{k} is not a finite numeric array")
+        out[k] = arr.astype(np.float32).reshape(1, -1)
+    return out
 
 
 def read_fit_mesh(path) -> tuple[np.ndarray, np.ndarray]:

@@ -6,7 +6,18 @@
 Writes ``OUT/<rec>/results/<frame>/000.pkl``, ``OUT/<rec>/meshes/<frame>/000.ply`` (world frame),
 ``OUT/<rec>/metrics/<frame>.json`` and ``OUT/run.json``. A frame that cannot be fitted gets only
 its metrics JSON, with ``"status": "failed"``, its flags and the reason (so ``--resume`` retries
-it); the batch goes on. Consecutive frames warm-start from the previous fit.
+it, and so does a run without flags); the batch goes on. Consecutive frames warm-start from the
+previous fit.
+
+``--frames``: a frame's name is always a name; ``#N`` is the frame at index N of the sorted list
+and ``#start:stop:step`` a slice of it; ``start:stop:step`` and a plain integer are indices too
+when no frame has that name (a plain number is refused, not read as an index, in a recording
+whose frames are named with digits); items may be separated by commas.
+
+Exit status: 0 when every selected frame was fitted or skipped (already done); 3 when some
+frames failed and the others were fitted or skipped (the failed ones are listed, each has its
+metrics JSON with the reason); 1 on a user error (bad argument, dataset, scene or calibration:
+the message names the file or key) or when no frame could be fitted at all.
 """
 from __future__ import annotations
 
@@ -23,7 +34,9 @@ def register(parser) -> None:
     parser.add_argument("--data", required=True, help="PROX-layout dataset folder")
     parser.add_argument("--recording", required=True, help="recording name (recordings/<REC>)")
     parser.add_argument("--frames", default=None,
-                        help="frames: 0 (the first), start:stop:step over the sorted list, or names separated by commas (default: all)")
+                        help="frames (default: all): a frame name; #N (index N of the sorted list, #0 the first) or "
+                             "#start:stop:step; start:stop:step or N also work when no frame is named so; "
+                             "several separated by commas")
     parser.add_argument("--method", required=True, help=f"one of {', '.join(METHODS)} (or a config .toml path)")
     parser.add_argument("--out", required=True, help="output folder of this method")
     g = parser.add_mutually_exclusive_group()
@@ -140,4 +153,6 @@ def run(args) -> int:
     mean_t = f", {np.mean(times):.1f} s/frame" if times else ""
     print(f"fz fit {method}: {counts['fitted']} fitted, {counts['failed']} failed, {counts['skipped']} skipped "
           f"(already done){mean_t}; results in {out}", file=sys.stderr)
-    return 1 if counts["failed"] and not counts["fitted"] and not counts["skipped"] else 0
+    if not counts["failed"]:
+        return 0
+    return 3 if counts["fitted"] or counts["skipped"] else 1

@@ -43,6 +43,8 @@ def load_config(method_or_path, overrides=None) -> dict:
     ``[set]`` table applied, then ``overrides`` (a dict of dotted key -> value, or a list of
     ``"key=value"`` strings)."""
     p = Path(str(method_or_path))
+    if p.suffix == ".toml" and not p.is_file():
+        raise ParameterError(f"no such config file {p}")
     path = p if p.suffix == ".toml" and p.is_file() else config_path(str(method_or_path))
     cfg = _read(path)
     seen = {path.resolve()}

@@ -110,8 +110,8 @@ def _weights_fz(st: dict) -> bool:
 
 def _run_stage(ctx, model, cfg, st, params, zones, warm, flags, ahead=None):
     """One stage on ``params`` (modified in place): free zone if weighted (``zones``: the fit's
-    ``ZoneSchedule``), energy, L-BFGS. ``ahead``: None, ``"stage"`` (an FZ stage follows: build
-    its zone ahead) or the next frame of a sequence (this is the last stage: build that frame's)."""
+    ``ZoneSchedule``), energy, L-BFGS. ``ahead``: None or ``"stage"`` (an FZ stage follows: build
+    its zone ahead)."""
     t0 = time.perf_counter()
     ocfg = cfg["optim"]
     weights = dict(st.get("weights", {}))
@@ -133,8 +133,7 @@ def _run_stage(ctx, model, cfg, st, params, zones, warm, flags, ahead=None):
         def refresh():
             energy.refresh()
             root, verts = energy.last_root_vertices
-            zones.look_ahead(root.numpy(), verts, ctx.freezone if _weights_fz(st) else None,
-                             next_frame=None if isinstance(ahead, str) else ahead)
+            zones.look_ahead(root.numpy(), verts, ctx.freezone if _weights_fz(st) else None)
     rep = run_stage([params[n] for n in names], energy, refresh=refresh,
                     max_outer=int(st.get("max_outer", default_outer)),
                     max_iter=int(st.get("max_iter", ocfg.get("max_iter", 10))),
@@ -173,9 +172,10 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
     fit to warm-start from (the init stage is skipped and only ``warm_start.stages`` run).
     freezone_provider: a ``FreeZoneProvider`` (default: from the ``[freezone]`` table).
     next_frame: the frame a sequence fits next, warm-started from this fit: with
-    ``freezone.prefetch`` its first free zone is built in the background during this fit's last
-    stage and returned as ``result.next_zone``, to pass as that fit's ``zone``
-    (``zone_schedule.py``). zone: the ``next_zone`` of the previous frame's fit, or None.
+    ``freezone.prefetch`` its first free zone is started in the background from this fit's final
+    body as soon as the fit ends, and returned as ``result.next_zone``, to pass as that fit's
+    ``zone`` (``zone_schedule.py``; it is the zone that fit would build itself, only earlier).
+    zone: the ``next_zone`` of the previous frame's fit, or None.
     Never raises on bad data: problems become flags (see the module docstring).
     """
     t_start = time.perf_counter()
@@ -193,7 +193,7 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
     timings["stages"]["prepare"] = time.perf_counter() - t0
     base = model.zero_params(1)
     stages_run = []
-    next_zone = None
+    next_zone, zones = None, None
     if ctx.keypoints is None and ctx.scan_index is None:
         _add(flags, "failed")
         params, status = base, "failed"
@@ -221,6 +221,10 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
         zones = ZoneSchedule(provider, cfg.get("freezone", {}), frame, scene_prep, timings, handed=zone)
         warm = init is not None and "warm_start" in timings
         stage_list = _stage_list(cfg, warm)
+        if warm and any(_weights_fz(st) for _, st in stage_list):
+            with torch.no_grad():
+                start = model(**params)
+            zones.start_first(start.joints[0, 0].numpy(), start.vertices[0])
         candidates = stages_run[-1].pop("candidates", []) if stages_run and stages_run[-1]["name"] == "init" else []
         if len(candidates) > 1 and stage_list:
             # the init's candidates (a start and its flip, ...) race on the first stage: each runs
@@ -250,14 +254,11 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
             stage_list = stage_list[1:]
         try:
             for pos, (i, st) in enumerate(stage_list):
-                if pos + 1 < len(stage_list):
-                    ahead = "stage" if _weights_fz(stage_list[pos + 1][1]) else None
-                else:
-                    ahead = next_frame  # the next frame's first FZ stage starts from this fit's end
+                ahead = "stage" if pos + 1 < len(stage_list) and _weights_fz(stage_list[pos + 1][1]) else None
                 rep, energy, dt = _run_stage(ctx, model, cfg, st, params, zones, warm, flags, ahead)
                 _record(timings, stages_run, st, i, rep, energy, dt, flags)
         finally:
-            next_zone = zones.close()
+            zones.close()
     with torch.no_grad():
         out = model(**params)
         verts = out.vertices[0]
@@ -275,6 +276,9 @@ def _fit_frame(frame, scene_prep, model, config: dict, init: dict | None = None,
     else:
         if not scene_prep.inside_bounds(out.joints[0, 0].numpy(), margin=1.0):
             _add(flags, "outside_scene")
+        if (zones is not None and next_frame is not None and result.status == "ok" and "diverged" not in flags
+                and any(_weights_fz(st) for _, st in _stage_list(cfg, True))):
+            next_zone = zones.build_next(next_frame, out.joints[0, 0].numpy(), verts)
         if result.status == "ok":
             result.metrics = _metrics(scene_prep, frame, result.vertices, result.internal_points)
     timings["total"] = time.perf_counter() - t_start

@@ -10,10 +10,14 @@ Rules (config table ``[freezone]``):
 * ``prefetch = true``: at every outer step of the stage BEFORE an FZ stage, the zone that stage
   will need is started in a background thread around the current root, unless the one it would
   get (the current stage's, or one already started) is within ``reuse_within`` of the root.
-  At the outer steps of a frame's LAST stage the same is done for the next frame of a sequence
-  (``fit_frame(..., next_frame=)``), whose first FZ stage starts where this fit ends.
+* a warm-started fit's first zone is always the zone around the root of its starting
+  parameters (the previous fit's final ones). With ``prefetch`` it is built in the background:
+  by the previous fit, as soon as that fit has ended (``fit_frame(..., next_frame=)``, handed on
+  as ``zone``), or, when nothing was handed (the frame before was read back from disk by a
+  resumed run), from the fit's start. Either way it is the same zone, so a resumed run fits
+  exactly like a clean one: nothing depends on which frames were skipped.
   numpy, scipy and torch release the GIL for their heavy work, so on two cores a zone built
-  ahead costs the fit no wall time; the reuse rule is the same as for a previous stage's zone.
+  ahead costs the fit little wall time; the reuse rule is the same as for a previous stage's zone.
 
 The zone itself comes from a ``FreeZoneProvider`` (``freezone.py``); nothing here knows how.
 Timings: ``timings["stages"]["<stage>_freezone"]`` for a zone computed in the foreground
@@ -42,11 +46,13 @@ def _executor() -> ThreadPoolExecutor:
 
 @dataclass(eq=False)
 class PendingZone:
-    """A zone being built in the background for ``frame`` around ``centre`` (3,) world, metres."""
+    """A zone being built in the background for ``frame`` around ``centre`` (3,) world, metres,
+    from the body ``vertices`` (V, 3) torch."""
 
     future: Future
     centre: np.ndarray
     frame: object
+    vertices: object = None
 
     def cancel(self) -> None:
         self.future.cancel()  # only stops it if it has not started; a started one just finishes
@@ -88,26 +94,44 @@ class ZoneSchedule:
         # a provider that sets torch's (process-wide) thread count must not run beside the fit
         self.ahead_on = bool(cfg.get("prefetch", False)) and not getattr(provider, "threads", None)
         self.pending = handed if handed is not None and handed.frame is frame else None
-        self.next_frame_zone: PendingZone | None = None
+        if handed is not None and self.pending is None:
+            handed.cancel()
 
     def _start(self, frame, centre, vertices, old: PendingZone | None) -> PendingZone:
         if old is not None:
             old.cancel()
-        fut = _executor().submit(_compute, self.provider, centre, frame, self.prep, vertices.clone())
-        return PendingZone(fut, centre, frame)
+        vertices = vertices.detach().clone()
+        fut = _executor().submit(_compute, self.provider, centre, frame, self.prep, vertices)
+        return PendingZone(fut, centre, frame, vertices)
 
-    def look_ahead(self, root, vertices, current_zone, next_frame=None) -> None:
-        """Called at every outer step with the body's ``root`` (3,) and ``vertices`` (V, 3) torch:
-        start the zone the next FZ stage will need (``next_frame``: the next frame's first one)
-        unless the zone it would get is within ``reuse_within`` of ``root``."""
+    def start_first(self, root, vertices) -> None:
+        """A warm-started fit, before its first stage, with the ``root`` (3,) and ``vertices``
+        (V, 3) torch of its starting parameters: keep the zone handed by the previous fit when it
+        was built from exactly these, otherwise start that zone now (prefetch only)."""
         if not self.ahead_on:
             return
         root = np.asarray(root, np.float64).reshape(3)
-        if next_frame is not None:
-            p = self.next_frame_zone
-            if p is None or not _near(root, p.centre, self.reuse):
-                self.next_frame_zone = self._start(next_frame, root, vertices, p)
+        p = self.pending
+        if (p is not None and np.array_equal(p.centre, root) and p.vertices is not None
+                and p.vertices.shape == vertices.shape and bool(torch.equal(p.vertices, vertices))):
             return
+        self.pending = self._start(self.frame, root, vertices, p)
+
+    def build_next(self, next_frame, root, vertices) -> PendingZone | None:
+        """After the fit: start ``next_frame``'s first zone around this fit's final ``root`` (3,)
+        and ``vertices`` (V, 3) torch, the zone that frame's warm-started fit begins with
+        (prefetch only; else None)."""
+        if not self.ahead_on or next_frame is None:
+            return None
+        return self._start(next_frame, np.asarray(root, np.float64).reshape(3), vertices, None)
+
+    def look_ahead(self, root, vertices, current_zone) -> None:
+        """Called at every outer step with the body's ``root`` (3,) and ``vertices`` (V, 3) torch:
+        start the zone the next FZ stage will need unless the zone it would get is within
+        ``reuse_within`` of ``root``."""
+        if not self.ahead_on:
+            return
+        root = np.asarray(root, np.float64).reshape(3)
         ref = current_zone.info.get("centre") if current_zone is not None else None
         if _near(root, ref, self.reuse) or (self.pending is not None and _near(root, self.pending.centre, self.reuse)):
             return
@@ -134,9 +158,8 @@ class ZoneSchedule:
         self.timings["stages"][f"{name}_freezone"] = zone.info.get("seconds", 0.0)
         return zone
 
-    def close(self) -> PendingZone | None:
-        """End of the fit: drop what was built ahead for this frame; return the next frame's."""
+    def close(self) -> None:
+        """End of the fit's stages: drop what was built ahead for this frame."""
         if self.pending is not None:
             self.pending.cancel()
             self.pending = None
-        return self.next_frame_zone
