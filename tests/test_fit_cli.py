@@ -52,7 +52,7 @@ def test_fit_writes_prox_layout_flags_and_run_json(dataset, tmp_path, capsys):
 def test_bad_frames_are_reported_and_the_batch_goes_on(dataset, tmp_path, capsys):
     out = tmp_path / "ours"
     frames = ",".join(F.frame_name(i) for i in (1, 2, 8))  # good, missing depth, no keypoint file
-    assert _fit(dataset, out, "--frames", frames, rec=F.REC_BAD, method="ours") == 0
+    assert _fit(dataset, out, "--frames", frames, rec=F.REC_BAD, method="ours") == 3  # some frames failed
     err = capsys.readouterr().err
     assert "cannot load the frame" in err and " fitted, " in err
     good = F.frame_name(1)

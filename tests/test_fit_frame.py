@@ -139,18 +139,21 @@ def test_init_race_and_warm_start_freeze(setup):
     assert warm.timings.get("warm_start") and np.array_equal(warm.params["betas"], res.params["betas"])
 
 
-def test_a_sequence_builds_the_next_frames_free_zone_during_the_last_stage(setup):
+def test_a_sequence_builds_the_next_frames_free_zone_ahead_and_fits_as_without_it(setup):
     m, scene, cam, prep, frame, gt = setup
     cfg = load_config("ours", FAST + ["optim.max_outer=1", "warm_start.max_outer=1", "freezone.reuse_within=10.0"])
     nxt = _copy_frame(frame, index=frame.index + 1)
     first = fit_frame(frame, prep, m, cfg, next_frame=nxt)
     assert first.next_zone is not None and first.next_zone.frame is nxt
-    # the next fit takes it for its first FZ stage (the root is within reuse_within of its centre)
+    # the next fit takes it for its first FZ stage (built from this fit's final body)
     warm = fit_frame(nxt, prep, m, cfg, init=first.torch_params(), zone=first.next_zone)
     assert "scene_freezone" in warm.timings["background"] and "scene_freezone" not in warm.timings["stages"]
+    # and fits exactly as a fit that was handed nothing (a resumed run): it builds the same zone
+    alone = fit_frame(nxt, prep, m, cfg, init=first.torch_params())
+    assert np.array_equal(alone.vertices, warm.vertices)
     # a fit of another frame ignores it; without prefetch nothing is built ahead
     other = fit_frame(frame, prep, m, cfg, init=first.torch_params(), zone=first.next_zone)
-    assert "scene_freezone" in other.timings["stages"]
+    assert np.array_equal(other.vertices, fit_frame(frame, prep, m, cfg, init=first.torch_params()).vertices)
     off = fit_frame(frame, prep, m, load_config("ours", FAST + ["optim.max_outer=1", "freezone.prefetch=false"]),
                     next_frame=nxt)
     assert off.next_zone is None and "background" not in off.timings

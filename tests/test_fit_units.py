@@ -265,14 +265,22 @@ def test_zone_schedule_reuses_builds_ahead_and_hands_on_to_the_next_frame():
     zs.look_ahead(np.array([1.0, 0, 0]), verts, None)
     zs.zone_for("other", np.array([2.0, 0, 0]), verts, None)
     assert np.allclose(prov.calls[-1][0], [2.0, 0, 0]) and "other_freezone" in timings["stages"]
-    # the last stage builds the next frame's first zone; only a fit of THAT frame takes it
-    zs.look_ahead(np.array([0.5, 0, 0]), verts, None, next_frame=nxt)
-    handed = zs.close()
+    # after the fit, the next frame's first zone is built from the final body; only a fit of THAT
+    # frame starting from exactly that body takes it, any other builds its own
+    zs.close()
+    handed = zs.build_next(nxt, np.array([0.5, 0, 0]), verts)
     assert handed is not None and handed.frame is nxt
     t2 = {"stages": {}}
-    z3 = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, nxt, None, t2, handed=handed).zone_for(
-        "scene", np.array([0.5, 0.01, 0]), verts, None)
+    zs2 = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, nxt, None, t2, handed=handed)
+    n_calls = len(prov.calls)
+    zs2.start_first(np.array([0.5, 0, 0]), verts.clone())
+    assert zs2.pending is handed and len(prov.calls) == n_calls
+    z3 = zs2.zone_for("scene", np.array([0.5, 0.01, 0]), verts, None)
     assert prov.calls[-1][1] is nxt and np.allclose(z3.info["centre"], [0.5, 0, 0]) and "scene_freezone" in t2["background"]
+    zs3 = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, nxt, None, {"stages": {}}, handed=handed)
+    zs3.start_first(np.array([0.5, 0, 0]), verts + 0.001)   # another start: its own zone, from its own body
+    assert zs3.pending is not handed
+    zs3.pending.wait()
     other = ZoneSchedule(prov, {"reuse_within": 0.03, "prefetch": True}, frame, None, {"stages": {}}, handed=handed)
     assert other.pending is None
 
@@ -283,8 +291,8 @@ def test_zone_schedule_without_prefetch_builds_nothing_ahead_and_errors_surface_
     verts = torch.zeros(10, 3)
     prov = _CountingProvider()
     zs = ZoneSchedule(prov, {"reuse_within": 0.03}, object(), None, {"stages": {}})
-    zs.look_ahead(np.zeros(3), verts, None, next_frame=object())
-    assert zs.close() is None and prov.calls == []
+    zs.start_first(np.zeros(3), verts)
+    assert zs.build_next(object(), np.zeros(3), verts) is None and prov.calls == []
     bad = _CountingProvider(fail=True)
     zs = ZoneSchedule(bad, {"reuse_within": 0.03, "prefetch": True}, object(), None, {"stages": {}})
     zs.look_ahead(np.zeros(3), verts, None)

@@ -22,7 +22,8 @@ Rules (config table ``[freezone]``):
 The zone itself comes from a ``FreeZoneProvider`` (``freezone.py``); nothing here knows how.
 Timings: ``timings["stages"]["<stage>_freezone"]`` for a zone computed in the foreground
 (part of that stage's time), ``timings["background"]["<stage>_freezone"]`` for a zone built
-ahead and used (seconds of the worker thread, overlapped with earlier work).
+ahead and used (seconds of the worker thread, overlapped with earlier work), and
+``timings["background_wait"]["<stage>_freezone"]`` the part of those the stage still waited for.
 """
 from __future__ import annotations
 
@@ -148,9 +149,11 @@ class ZoneSchedule:
                 pending.cancel()
             return carried
         if pending is not None and _near(root, pending.centre, self.reuse):
+            waited = pending.wait()
             zone = pending.zone()
             if zone is not None:
                 self.timings.setdefault("background", {})[f"{name}_freezone"] = zone.info.get("seconds", 0.0)
+                self.timings.setdefault("background_wait", {})[f"{name}_freezone"] = waited
                 return zone
         elif pending is not None:
             pending.cancel()
