@@ -306,11 +306,11 @@ def test_broken_scene_files_are_refused_naming_the_file(data, tmp_path, capsys):
     singular = F.CAM2WORLD.copy()
     singular[:3, 2] = 0.0
     c2w.write_text(json.dumps(singular.tolist()))
-    with pytest.raises(InputFileError, match="cam2world's rotation is not a rotation") as e:
+    with pytest.raises(InputFileError, match="cam2world's 3x3 part is not a rotation") as e:
         ds.cam2world(F.SCENE)
     assert e.value.path == str(c2w)
     assert _fit(data, tmp_path / "out", "--frames", "#0") == 1            # a user error, before any fit
-    assert f"{c2w}: cam2world's rotation is not a rotation" in capsys.readouterr().err
+    assert f"{c2w}: cam2world's 3x3 part is not a rotation" in capsys.readouterr().err
     sdf = data / "sdf" / f"{F.SCENE}_sdf.npy"
     values = np.load(sdf)
     values[5] = np.nan

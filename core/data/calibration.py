@@ -103,7 +103,7 @@ def _rvec(cam: dict, path: Path) -> np.ndarray:
     raise InputFileError(path, f"key 'R' has shape {raw.shape}, expected (3,) Rodrigues vector or (3, 3)")
 
 
-ROTATION_TOL = 1e-3  # |R^T R - I| and |det R - 1|: a calibration's rotation is orthonormal to ~1e-6
+ROTATION_TOL = 1e-2  # |R^T R - I| and |det R - 1|: loose enough for rounded files, tight enough for a scaled or singular matrix
 
 
 def check_rotation(R: np.ndarray, path: Path, what: str) -> None:
@@ -135,7 +135,7 @@ def _check_camera(cam, path: Path, required: tuple[str, ...]) -> None:
         raise InputFileError(path, f"missing key(s) {missing}")
     check_camera_matrix(_array(cam, "camera_mtx", (3, 3), path), path)
     _array(cam, "k", (5,), path)
-    check_rotation(_array(cam, "view_mtx", (3, 4), path)[:, :3], path, "the rotation of key 'view_mtx'")
+    check_rotation(_array(cam, "view_mtx", (3, 4), path)[:, :3], path, "the 3x3 part of key 'view_mtx'")
     for key in ("f", "c"):
         if key in cam:
             _array(cam, key, (2,), path)

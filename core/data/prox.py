@@ -185,7 +185,7 @@ def read_cam2world(path) -> np.ndarray:
     mat = _float_array(read_json(path), (4, 4), path, "cam2world")
     if not np.allclose(mat[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
         raise InputFileError(path, f"cam2world's last row is {mat[3].tolist()}, expected [0, 0, 0, 1]")
-    check_rotation(mat[:3, :3], path, "cam2world's rotation")
+    check_rotation(mat[:3, :3], path, "cam2world's 3x3 part")
     return mat
 
 
