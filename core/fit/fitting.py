@@ -103,9 +103,8 @@ def _weights_fz(st: StageConfig) -> bool:
 def _run_stage(ctx, model, cfg: MethodConfig, name: str, st: StageConfig, params, zones, warm, flags,
                ahead=None, race_iter: int = 0):
     """One stage on ``params`` (modified in place): free zone if weighted (``zones``: the fit's
-    ``ZoneSchedule``), energy, L-BFGS. ``ahead``: None, ``"stage"`` (an FZ stage follows: build
-    its zone ahead) or the next frame of a sequence (this is the last stage: build that frame's).
-    race_iter > 0: one outer step of that many iterations (the init's candidates racing)."""
+    ``ZoneSchedule``), energy, L-BFGS. ``ahead``: None or ``"stage"`` (an FZ stage follows: build
+    its zone ahead). race_iter > 0: one outer step of that many iterations (the init's candidates racing)."""
     t0 = time.perf_counter()
     ocfg = cfg.optim
     weights = dict(st.weights)
@@ -130,8 +129,7 @@ def _run_stage(ctx, model, cfg: MethodConfig, name: str, st: StageConfig, params
         def refresh():
             energy.refresh()
             root, verts = energy.last_root_vertices
-            zones.look_ahead(root.numpy(), verts, ctx.freezone if _weights_fz(st) else None,
-                             next_frame=None if isinstance(ahead, str) else ahead)
+            zones.look_ahead(root.numpy(), verts, ctx.freezone if _weights_fz(st) else None)
     rep = run_stage([params[n] for n in names], energy, refresh=refresh, max_outer=max_outer,
                     max_iter=max_iter, history=ocfg.history, lr=ocfg.lr, rel_tol=ocfg.rel_tol,
                     divergence_factor=ocfg.divergence_factor)
@@ -169,8 +167,9 @@ def fit_frame_in_sequence(frame, scene_prep, model, config: MethodConfig, init: 
     """``fit_frame`` for a sequence fitter: (result, the next frame's pending zone or None).
 
     next_frame: the frame fitted next, warm-started from this fit: with ``freezone.prefetch``
-    its first free zone is built in the background during this fit's last stage
-    (``zone_schedule.py``). zone: what the previous frame's call returned for this frame.
+    its first free zone is started in the background from this fit's final body as soon as the
+    fit ends (``zone_schedule.py``; it is the zone that fit would build itself, only earlier).
+    zone: what the previous frame's call returned for this frame.
     Runs with ``optim.threads`` torch threads.
     """
     with torch_threads(config.optim.threads):
@@ -193,7 +192,7 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
     timings["stages"]["prepare"] = time.perf_counter() - t0
     base = model.zero_params(1)
     stages_run = []
-    next_zone = None
+    next_zone, zones = None, None
     if ctx.keypoints is None and ctx.scan_index is None:
         _add(flags, "failed")
         params, status = base, "failed"
@@ -222,6 +221,10 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
         uses_zone = any(_weights_fz(st) for st in cfg.stages.values())
         provider = freezone_provider or (make_provider(cfg.freezone) if uses_zone else None)
         zones = ZoneSchedule(provider, cfg.freezone, frame, scene_prep, timings, handed=zone, enabled=uses_zone)
+        if warm and any(_weights_fz(st) for _, st in stage_list):
+            with torch.no_grad():
+                start = model(**params)
+            zones.start_first(start.joints[0, 0].numpy(), start.vertices[0])
         candidates = stages_run[-1].pop("candidates", []) if stages_run and stages_run[-1]["name"] == "init" else []
         if len(candidates) > 1 and stage_list:
             # the init's candidates (a start and its flip, ...) race on the first stage: each runs
@@ -250,14 +253,11 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
             stage_list = stage_list[1:]
         try:
             for pos, (name, st) in enumerate(stage_list):
-                if pos + 1 < len(stage_list):
-                    ahead = "stage" if _weights_fz(stage_list[pos + 1][1]) else None
-                else:
-                    ahead = next_frame  # the next frame's first FZ stage starts from this fit's end
+                ahead = "stage" if pos + 1 < len(stage_list) and _weights_fz(stage_list[pos + 1][1]) else None
                 rep, energy, dt = _run_stage(ctx, model, cfg, name, st, params, zones, warm, flags, ahead)
                 _record(timings, stages_run, name, rep, energy, dt, flags)
         finally:
-            next_zone = zones.close()
+            zones.close()
     with torch.no_grad():
         out = model(**params)
         verts = out.vertices[0]
@@ -275,6 +275,9 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
     else:
         if not scene_prep.inside_bounds(out.joints[0, 0].numpy(), margin=1.0):
             _add(flags, "outside_scene")
+        if (zones is not None and next_frame is not None and result.status == "ok" and "diverged" not in flags
+                and any(_weights_fz(st) for _, st in cfg.stage_list(warm=True))):
+            next_zone = zones.build_next(next_frame, out.joints[0, 0].numpy(), verts)
         if result.status == "ok":
             result.metrics = _metrics(scene_prep, frame, result.vertices, result.internal_points)
     timings["total"] = time.perf_counter() - t_start
