@@ -2,7 +2,7 @@
 
 A results root holds one sub-folder per method, each the ``--out`` of ``fz fit`` (with its
 ``run.json`` and ``<rec>/{results,meshes,metrics}``). For every frame's metrics JSON one row is
-made: method, recording, frame, status, flags, time; against ground truth (when
+made: method, recording, frame, status, flags, time, has_gt; against ground truth (when
 ``ProxDataset.ground_truth`` returns one) jpe, v2v, pa_jpe, pa_v2v in mm (BODY_25 keypoints:
 gt ``body25_world`` vs the fit's ``body25_world``; vertices: gt ``vertices_world`` vs the mesh,
 same topology); from the fit (computed with the scene SDF and the full scan) pm (mm), pm_sq
@@ -99,6 +99,7 @@ def collect(dataset, results_root, progress: bool = False) -> list[dict]:
                 log.warning("%s", e)
                 gt_cache[key] = None
         gt = gt_cache[key]
+        row["has_gt"] = gt is not None
         man = manifest.get(key, {})
         row["scene_type"] = str(_scalar(gt["scene_type"])) if gt is not None and "scene_type" in gt else man.get("scene_type")
         vr = _scalar(gt["visible_ratio"]) if gt is not None and "visible_ratio" in gt else man.get("visible_ratio")

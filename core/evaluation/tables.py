@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from ..fit.config import ALIASES, METHODS
+from .failures import FAILURE_COLS, failure_summary
 
 # Results written before the method had its descriptive id still carry the old names.
 METHOD_ORDER = (*METHODS, "fz-tsv-before", *ALIASES, "ours-before")
@@ -81,7 +82,9 @@ def metric_columns(prefix=()) -> list[tuple[str, str]]:
 
 
 def build_tables(rows) -> dict:
-    """{name: (markdown, csv)} for 'overall', 'by_scene_type', 'by_visibility', 'ablations', 'timing'."""
+    """{name: (markdown, csv, summary)} for 'overall', 'by_scene_type', 'by_visibility', 'ablations',
+    'timing', and the failure statistics 'failures', 'failures_by_scene_type',
+    'failures_by_visibility' (median, p90, share over 250 mm; see ``failures``)."""
     tables = {}
     overall = summarise(rows)
     cols = metric_columns([("method", "method")])
@@ -100,7 +103,24 @@ def build_tables(rows) -> dict:
     tcols = [("method", "method"), ("n", "frames"), ("time_s", "s / frame"), ("time_cold_s", "s / frame (cold)"),
              ("time_warm_s", "s / frame (warm start)")]
     tables["timing"] = (markdown(overall, tcols), to_csv(overall, [k for k, _ in tcols]), overall)
+    tables.update(failure_tables(rows))
     return tables
+
+
+def failure_tables(rows) -> dict:
+    """{'failures', 'failures_by_scene_type', 'failures_by_visibility'}: (markdown, csv, summary)."""
+    order = methods_in(rows)
+    out = {}
+    for name, key, header in (("failures", None, None), ("failures_by_scene_type", "scene_type", "scene type"),
+                              ("failures_by_visibility", "visibility_bin", "visible (%)")):
+        sub = [r for r in rows if key is None or r.get(key)]
+        summary = failure_summary(sub, (key,) if key else (), order)
+        if key == "visibility_bin":
+            summary.sort(key=lambda s: (order.index(s["method"]), VIS_ORDER.index(s[key]) if s[key] in VIS_ORDER else 9))
+        cols: list[tuple[str, str]] = [("method", "method")] + ([(key, str(header))] if key else []) + FAILURE_COLS
+        csv_cols = [k for k, _ in cols] + ["fitted", "scored", "jpe_over_n"]
+        out[name] = (markdown(summary, cols), to_csv(summary, csv_cols), summary)
+    return out
 
 
 def per_frame_csv(rows) -> str:
