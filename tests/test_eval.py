@@ -73,6 +73,13 @@ def test_eval_tables_have_the_known_errors(data, tmp_path):
     timing = {r["method"]: r for r in csv.DictReader(open(ev / "timing.csv"))}
     assert float(timing["ours"]["time_s"]) == pytest.approx(6.0)
     assert "| smplify-d | 2 | 0 |" in (ev / "report.md").read_text()
+    fails = {r["method"]: r for r in csv.DictReader(open(ev / "failures.csv"))}
+    assert float(fails["smplify-d"]["jpe_median"]) == pytest.approx(20.0, abs=1e-3)
+    assert float(fails["smplify-d"]["jpe_over"]) == 0.0
+    assert fails["ours"]["failed"] == "1" and float(fails["ours"]["broken"]) == 50.0  # 10 mm and a failed frame
+    # the dataset has no camera files: the worst-frames page says so instead of stopping the evaluation
+    page = (ev / "worst_frames.md").read_text()
+    assert page.startswith("# Worst frames: ours") and "No image:" in page
 
 
 def test_eval_errors_name_the_folder(data, tmp_path):
