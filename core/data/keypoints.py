@@ -6,6 +6,7 @@ frame PROX's keypoints are stored in; the third value of each row is the confide
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,7 @@ def _gender(person: dict) -> str | None:
 def _parse_person(person, path: Path, index: int) -> dict:
     if not isinstance(person, dict):
         raise InputFileError(path, f"people[{index}] is not a JSON object")
-    out = {name: _part(person, key, rows, path, index) for name, (key, rows) in _PARTS.items()}
+    out: dict[str, Any] = {name: _part(person, key, rows, path, index) for name, (key, rows) in _PARTS.items()}
     if out["pose"] is None:
         raise InputFileError(path, f"people[{index}] has no pose_keypoints_2d")
     out["gender"] = _gender(person)
@@ -95,7 +96,7 @@ def read_openpose_json(path, mask: np.ndarray | None = None) -> dict:
     if not isinstance(data, dict) or not isinstance(data.get("people"), list):
         raise InputFileError(path, "not an OpenPose keypoint file (no 'people' list)")
     people = [_parse_person(p, path, i) for i, p in enumerate(data["people"])]
-    result = {name: None for name in _PARTS}
+    result: dict[str, Any] = {name: None for name in _PARTS}
     result.update(gender=None, num_people=len(people), person_index=None, flags=[])
     if not people:
         result["flags"].append("no_keypoints")

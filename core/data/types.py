@@ -98,17 +98,17 @@ class Scene:
     """A PROX scene.
 
     vertices: (V, 3) float32, metres, world frame. faces: (F, 3) int64.
-    cam2world: (4, 4) float64, colour-camera frame -> world frame.
-    sdf: the scene's signed distance grid, or None when ``sdf/`` has none.
-    path: the ``.ply`` file.
+    cam2world: (4, 4) float64, colour-camera frame -> world frame (None: not known, e.g. a
+    scene file read on its own). sdf: the scene's signed distance grid, or None when ``sdf/``
+    has none. path: the ``.ply`` file (None for a scene made in memory).
     """
 
     name: str
     vertices: np.ndarray
     faces: np.ndarray
-    cam2world: np.ndarray
+    cam2world: np.ndarray | None
     sdf: SDFGrid | None
-    path: Path
+    path: Path | None
 
     def mesh(self):
         """The scene as a ``trimesh.Trimesh`` (world frame, vertex order kept)."""

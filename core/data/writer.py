@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import pickle
+from typing import Any, cast
 from pathlib import Path
 
 import numpy as np
@@ -108,7 +109,7 @@ def _to_numpy(name: str, value) -> np.ndarray:
 def _prox_dict(params: dict[str, np.ndarray], body_model_name: str) -> dict:
     """PROX's keys (the model's values where it has them, zeros of PROX's shapes where not,
     the identity camera), plus ``body_model`` and ``model_params``."""
-    out = {}
+    out: dict[str, Any] = {}
     for key, shape in PROX_SHAPES.items():
         if key in params and key not in _CAMERA_KEYS:
             out[key] = params[key].reshape(1, -1)
@@ -145,7 +146,7 @@ def _mesh_bytes(vertices_world: np.ndarray, faces: np.ndarray) -> bytes:
     import trimesh
 
     mesh = trimesh.Trimesh(vertices=vertices_world, faces=faces, process=False, validate=False)
-    return mesh.export(file_type="ply", encoding="binary")
+    return cast(bytes, mesh.export(file_type="ply", encoding="binary"))
 
 
 def _check_mesh(vertices_world, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -195,7 +196,7 @@ def write_fit(out_root, recording: str, frame: str, params: dict, vertices_world
 
 def _write_all(paths: dict[str, Path], payloads: dict) -> None:
     """Write mesh, metrics, then pkl; on failure remove what this call wrote and raise FZError."""
-    written = []
+    written: list[Path] = []
     for key in ("mesh", "metrics", "pkl"):
         data = payloads[key]
         try:

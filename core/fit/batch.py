@@ -19,6 +19,7 @@ import torch
 
 from .config_schema import MethodConfig
 from .fitting import FitResult
+from .zone_schedule import PendingZone
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +153,8 @@ def fit_recording(ds, recording: str, names: list[str], cfg: MethodConfig, model
                 log.warning("%s/%s: cannot record the failure: %s", recording, name, exc)
         return FrameOutcome(name, "failed", result, reason, warm, list(flags))
 
-    prev_params, prev_index, zone = None, None, None
+    prev_params, prev_index = None, None
+    zone: PendingZone | None = None
     for k, name in enumerate(names):
         if should_stop is not None and should_stop():
             return
@@ -212,16 +214,19 @@ def fit_recording(ds, recording: str, names: list[str], cfg: MethodConfig, model
                           frame_record(result, method, recording, name, warm), model.name,
                           overwrite=overwrite or resume)
             except ResultExists as exc:  # appeared since the run's pre-check: not ours to replace
-                prev_params, zone = None, _drop(zone)
+                _drop(zone)
+                prev_params, zone = None, None
                 yield failed(name, f"not written: {exc}", result.flags, result=result, warm=warm, write=False)
                 continue
             except FitError as exc:
-                prev_params, zone = None, _drop(zone)
+                _drop(zone)
+                prev_params, zone = None, None
                 yield failed(name, str(exc), result.flags + ["non_finite"], result=result, warm=warm)
                 continue
             except Exception as exc:  # noqa: BLE001 - e.g. a full disk: this frame fails, the next may not
                 reason, detail = _reason(exc, "not written")
-                prev_params, zone = None, _drop(zone)
+                _drop(zone)
+                prev_params, zone = None, None
                 yield failed(name, reason, result.flags + ["write_error"], detail, result=result, warm=warm)
                 continue
         prev_params = None if "diverged" in result.flags else result.torch_params()

@@ -28,7 +28,7 @@ from ..freezone.from_config import make_provider
 from .optimizer import run_stage
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
-from .zone_schedule import ZoneSchedule
+from .zone_schedule import PendingZone, ZoneSchedule
 
 
 @dataclass
@@ -163,7 +163,7 @@ def fit_frame(frame, scene_prep, model, config: MethodConfig, init: dict | None 
 
 
 def fit_frame_in_sequence(frame, scene_prep, model, config: MethodConfig, init: dict | None = None,
-                          freezone_provider=None, next_frame=None, zone=None) -> tuple[FitResult, object]:
+                          freezone_provider=None, next_frame=None, zone=None) -> tuple[FitResult, PendingZone | None]:
     """``fit_frame`` for a sequence fitter: (result, the next frame's pending zone or None).
 
     next_frame: the frame fitted next, warm-started from this fit: with ``freezone.prefetch``

@@ -53,7 +53,7 @@ class PendingZone:
     future: Future
     centre: np.ndarray
     frame: object
-    vertices: object = None
+    vertices: torch.Tensor | None = None
 
     def cancel(self) -> None:
         self.future.cancel()  # only stops it if it has not started; a started one just finishes
