@@ -20,7 +20,8 @@ README_MAX_LINES = 200
 
 # Names of documents that are not in the repository, and issue numbers: never cited.
 FORBIDDEN = [re.compile(p, re.I) for p in (r"method-spec", r"contracts\.md", r"blender-notes",
-                                           r"\bissue\s*#\s*\d+", r"(?<![\w/])#\d+\b")]
+                                           r"\bissue\s*#\s*\d+", r"(?<![\w/`(,])#\d+\b")]
+# (``#0`` and ``(#0:4)`` are frame selections, written in code or brackets: not issue numbers.)
 
 
 def pages() -> list[Path]:
@@ -144,6 +145,8 @@ def test_the_checks_catch_what_they_should(tmp_path):
         "docs/a.png", "b.md#c", "https://e.org"]
     assert [rx.pattern for rx in FORBIDDEN if rx.search("as in issue #7")] != []
     assert not any(rx.search("C# and section C") for rx in FORBIDDEN)
+    assert not any(rx.search("frames `#0` and (#0:4) and 00003,#0") for rx in FORBIDDEN)
+    assert any(rx.search("fixed in #12") for rx in FORBIDDEN)
 
 
 def code_files() -> list[Path]:
