@@ -161,6 +161,7 @@ def run(args) -> int:
 
     import bpy
 
+    bpy.ops.wm.read_homefile(use_empty=True)  # no default cube, light and camera in the saved .blend
     scene = bpy.context.scene
     prox = importlib.import_module(f"{MODULE}.core.data.prox")
     errors = importlib.import_module(f"{MODULE}.core.errors")

@@ -9,28 +9,8 @@ import traceback
 
 import bpy
 
-
-def abspath(path: str) -> str:
-    """A path from a property, with Blender's ``//`` (relative to the .blend) resolved."""
-    return bpy.path.abspath(path) if path else ""
-
-
-def open_dataset(root: str):
-    """``ProxDataset`` of ``root`` (a PROX-layout folder). Raises the engine's ``FZError``."""
-    from ..core.data.prox import ProxDataset
-    from ..core.errors import ParameterError
-
-    if not root or not root.strip():
-        raise ParameterError("set the data root (a folder in PROX's layout) in the FZ Fit panel")
-    return ProxDataset(abspath(root))
-
-
-def open_dataset_quiet(root: str):
-    """``open_dataset`` that returns None instead of raising (for UI callbacks)."""
-    try:
-        return open_dataset(root)
-    except Exception:
-        return None
+from .datasets import abspath, open_dataset, open_dataset_quiet, output_path  # noqa: F401 - the operators use them from here
+from .properties import scene_props
 
 
 def require_recording(props) -> str:
@@ -80,8 +60,6 @@ def frame_target(context, override: str = ""):
     """``(props, dataset, recording, frame name)``: what an operator that works on one frame
     (Fit Body, Compare Methods, Compute Regions, Render Figure) works on, from the scene
     settings; the frame as ``current_frame_name`` picks it. Raises the engine's ``FZError``."""
-    from .properties import scene_props
-
     props = scene_props(context)
     ds = open_dataset(props.data_root)
     rec = require_recording(props)

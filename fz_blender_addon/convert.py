@@ -258,6 +258,52 @@ def point_cloud_object(b: Builder, name: str, points, colors=None, mat=None,
     return obj
 
 
+def subsample(points, max_points: int, seed: int = 0):
+    """``points`` (N, 3), or ``max_points`` of them picked at random (seeded, in their order)
+    when there are more: a display that does not hide what it surrounds. Returns (points, picked
+    indices or None)."""
+    pts = np.asarray(points)
+    if max_points <= 0 or len(pts) <= max_points:
+        return pts, None
+    idx = np.sort(np.random.default_rng(seed).choice(len(pts), size=int(max_points), replace=False))
+    return pts[idx], idx
+
+
+def key_visible_at(b: Builder, obj, frame: int) -> None:
+    """Key a point cloud (``point_cloud_object`` with a material) shown at Blender frame
+    ``frame`` only: its points modifier on at that frame, off on the frames before and after
+    (constant keys); without the modifier its loose vertices neither show in Object mode nor
+    render. The object's own visibility stays the user's (and the figure's) to set. The action
+    is tracked by ``b`` (removed if the build fails)."""
+    mod = obj.modifiers.get("FZ points")
+    if mod is None:
+        return
+    frame = int(frame)
+    for attr in ("show_viewport", "show_render"):
+        for f, shown in ((frame - 1, False), (frame, True), (frame + 1, False)):
+            setattr(mod, attr, shown)
+            mod.keyframe_insert(attr, frame=f)
+        setattr(mod, attr, True)
+    action = obj.animation_data.action
+    b.track(action)
+    action[TAG] = "visibility"
+    for fc in getattr(action, "fcurves", []):
+        for k in fc.keyframe_points:
+            k.interpolation = "CONSTANT"
+
+
+def set_points_radius(obj, radius: float) -> None:
+    """The render radius (metres) of a point cloud built by ``point_cloud_object``."""
+    mod = obj.modifiers.get("FZ points")
+    if mod is None or mod.node_group is None:
+        return
+    ident = next((s.identifier for s in mod.node_group.interface.items_tree
+                  if getattr(s, "in_out", None) == "INPUT" and s.name == "Radius"), None)
+    if ident is not None:
+        mod[ident] = float(radius)
+        obj.update_tag()
+
+
 # -- cameras -----------------------------------------------------------------------------------
 def pixel_aspect(fx: float, fy: float) -> tuple[float, float]:
     """(pixel_aspect_x, pixel_aspect_y) giving Blender's vertical focal length ``fy`` when the

@@ -181,23 +181,16 @@ def _body_centre(context, body) -> np.ndarray:
     return (v @ m[:3, :3].T + m[:3, 3]).mean(0)
 
 
-def _fmt(v, spec):
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        return "n/a"
-    return "n/a" if not math.isfinite(v) else format(v, spec)
-
-
 def legend_lines(recording, frame_name, frame_number, bodies) -> list[str]:
+    from .metric_text import metric_text, value_text
     from .rig_builder import body_metrics, frame_slot
 
     lines = [recording, f"frame {frame_number}: {frame_name}", ""]
     for method, body in bodies:
         slot = frame_slot(body, frame_number)
         m = {k: v[slot] for k, v in body_metrics(body).items()} if slot is not None else {}
-        lines.append(f"{method}: NC {_fmt(m.get('nc'), '.2f')}  VNC {_fmt(m.get('vnc'), '.2f')}")
-        lines.append(f"   PM {_fmt(m.get('pm'), '.1f')} mm  {_fmt(m.get('time_s'), '.1f')} s")
+        lines.append(f"{method}: {metric_text('nc', m.get('nc'))}  {metric_text('vnc', m.get('vnc'))}")
+        lines.append(f"   {metric_text('pm', m.get('pm'))}  {value_text('time_s', m.get('time_s'))}")
     return lines
 
 

@@ -123,9 +123,16 @@ class FZ_PT_analyse(_FZPanel, bpy.types.Panel):
             row.prop(props, "show_free_zone", toggle=True, icon="HIDE_OFF" if props.show_free_zone else "HIDE_ON")
             row.prop(props, "show_shadow_volume", toggle=True,
                      icon="HIDE_OFF" if props.show_shadow_volume else "HIDE_ON")
+            row = col.row(align=True)
+            row.prop(props, "region_points")
+            row.prop(props, "region_point_size", text="Size")
         col.separator()
-        col.operator("fz.render_figure", text="Render Figure", icon="RENDER_STILL")
+        op = col.operator("fz.render_figure", text="Render Figure", icon="RENDER_STILL")
         if props is not None:
+            op.cell_width, op.samples = props.figure_cell_width, props.figure_samples
+            row = col.row(align=True)
+            row.prop(props, "figure_cell_width", text="Width")
+            row.prop(props, "figure_samples", text="Samples")
             col.prop(props, "figure_path", text="")
 
 
@@ -143,6 +150,7 @@ class FZ_PT_body(_FZPanel, bpy.types.Panel):
         return body_of(getattr(context, "active_object", None)) is not None
 
     def draw(self, context):
+        from .metric_text import FORMATS, value_text
         from .rig_builder import body_metrics, body_of, frame_slot
 
         layout = self.layout
@@ -162,11 +170,10 @@ class FZ_PT_body(_FZPanel, bpy.types.Panel):
         grid = box.grid_flow(row_major=True, columns=3, even_columns=True, align=True)
         for cell in ("", "mean", "this frame"):
             grid.label(text=cell)
-        for key, label, spec, unit in (("nc", "NC", ".3f", ""), ("vnc", "VNC", ".3f", ""), ("pm", "PM", ".1f", " mm"),
-                                       ("time_s", "Time", ".1f", " s")):
-            grid.label(text=label)
-            grid.label(text=_num(means.get(key) if means is not None else None, spec, unit))
-            grid.label(text=_num(metrics[key][slot] if slot is not None and key in metrics else None, spec, unit))
+        for key, (label, *_fmt, arrow) in FORMATS.items():
+            grid.label(text=f"{label} {arrow}")
+            grid.label(text=value_text(key, means.get(key) if means is not None else None))
+            grid.label(text=value_text(key, metrics[key][slot] if slot is not None and key in metrics else None))
         if slot is not None:
             box.label(text=f"frame {frames[slot]}")
             flags = list(body.get("fz_flags", []))
@@ -175,19 +182,14 @@ class FZ_PT_body(_FZPanel, bpy.types.Panel):
         else:
             box.label(text="no fit at the current frame")
         col = layout.column(align=True)
-        col.operator("fz.export_result", text="Export Result", icon="EXPORT")
+        op = col.operator("fz.export_result", text="Export Result", icon="EXPORT")
         if props is not None:
+            for attr in ("fbx", "gltf", "abc", "pkl", "npz"):
+                setattr(op, f"use_{attr}", getattr(props, f"export_{attr}"))
+            row = col.row(align=True)
+            for attr in ("fbx", "gltf", "abc", "pkl", "npz"):
+                row.prop(props, f"export_{attr}", toggle=True)
             col.prop(props, "export_dir", text="")
-
-
-def _num(v, spec, unit=""):
-    import math
-
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        return "-"
-    return "-" if not math.isfinite(v) else f"{v:{spec}}{unit}"
 
 
 class FZ_PT_advanced(_FZPanel, bpy.types.Panel):

@@ -2,21 +2,34 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 SCENE_ATTR = "fz_fit"  # bpy.types.Scene.<SCENE_ATTR>
 
-# Same names as the command line's ``fz fit --method`` (see contracts.md).
-METHOD_ITEMS = [
-    ("ours", "Ours", "Free-zone / shadow-volume fit (this project's method)"),
-    ("prox-d", "PROX-D", "PROX with depth: contact and penetration terms"),
-    ("smplify-d", "SMPLify-D", "SMPLify with a depth term, no scene terms"),
-]
+from ..core.fit.config import METHODS  # the engine's list (stdlib only: cheap to import here)
+
+# Labels of the methods the engine fits, for the interface; the ids are ``fz fit --method``'s.
+METHOD_LABELS = {
+    "ours": ("Ours", "Free-zone / shadow-volume fit (this project's method)"),
+    "prox-d": ("PROX-D", "PROX with depth: contact and penetration terms"),
+    "smplify-d": ("SMPLify-D", "SMPLify with a depth term, no scene terms"),
+}
+
+
+def method_items(methods=METHODS) -> list[tuple[str, str, str]]:
+    """EnumProperty items of every method the engine knows (``core.fit.config.METHODS``), the
+    main three first; others (ablations) labelled by their id."""
+    first = [m for m in METHOD_LABELS if m in methods]
+    return [(m, *METHOD_LABELS.get(m, (m, f"The engine's method {m} (as `fz fit --method {m}`)")))
+            for m in [*first, *(m for m in methods if m not in first)]]
+
+
+METHOD_ITEMS = method_items()
 
 
 def _recording_search(self, context, edit_text):
     """Recording names of the dataset at ``data_root`` for the search field ([] when unreadable)."""
-    from .common import open_dataset_quiet
+    from .datasets import open_dataset_quiet
 
     ds = open_dataset_quiet(self.data_root)
     if ds is None:
@@ -34,7 +47,10 @@ REGION_KINDS = {"show_free_zone": "free_zone", "show_shadow_volume": "shadow_vol
 
 def apply_region_visibility(scene, props=None) -> None:
     """Show or hide the scene's region point objects (``fz.compute_regions``) as the panel's
-    checkboxes say (viewport and render)."""
+    checkboxes say (viewport and render), and draw them at the panel's point size (their
+    points modifier is keyed per frame, ``convert.key_visible_at``)."""
+    from .convert import set_points_radius
+
     props = props if props is not None else scene_props(scene)
     if props is None:
         return
@@ -44,6 +60,7 @@ def apply_region_visibility(scene, props=None) -> None:
             if obj.get("fz_kind") == kind:
                 obj.hide_viewport = hidden
                 obj.hide_render = hidden
+                set_points_radius(obj, props.region_point_size)
 
 
 def _visibility_update(self, context):
@@ -81,13 +98,30 @@ class FZ_SceneProperties(bpy.types.PropertyGroup):
                                  description="Show the free-zone points (viewport and render)")
     show_shadow_volume: BoolProperty(name="Shadow volume", default=True, update=_visibility_update,
                                      description="Show the truncated shadow-volume points (viewport and render)")
+    region_points: IntProperty(
+        name="Points shown", default=3000, min=100, soft_max=50000,
+        description="Compute Regions: at most this many points of each region are shown (picked at random); "
+                    "the counts computed are on the objects (fz_points)")
+    region_point_size: FloatProperty(
+        name="Point size", default=0.006, min=0.0005, soft_max=0.05, subtype="DISTANCE", unit="LENGTH",
+        update=_visibility_update, description="Radius of the region points (viewport and render)")
     # -- output --
     figure_path: StringProperty(
         name="Figure", subtype="FILE_PATH", default="//fz_figure.png",
-        description="Where Render Figure saves its PNG (// = next to the .blend; the working folder when unsaved)")
+        description="Where Render Figure saves its PNG (// = next to the .blend; ~/fz_fit_output/ until it is saved)")
+    figure_cell_width: IntProperty(name="Cell width", default=320, min=64, max=1920,
+                                   description="Render Figure: width of each cell in pixels")
+    figure_samples: IntProperty(name="Samples", default=16, min=1, max=4096,
+                                description="Render Figure: Cycles samples per cell")
     export_dir: StringProperty(
         name="Export folder", subtype="DIR_PATH", default="//fz_export/",
-        description="Where Export Result writes FBX, Alembic, PROX pkl results and the parameters (.npz)")
+        description="Where Export Result writes a folder per body: FBX, glTF, Alembic, PROX pkl results, the "
+                    "parameters (.npz) (// = next to the .blend; ~/fz_fit_output/ until it is saved)")
+    export_fbx: BoolProperty(name="FBX", default=True, description="Export Result: armature + mesh + animation (FBX)")
+    export_gltf: BoolProperty(name="glTF", default=True, description="Export Result: armature + mesh + animation (.glb)")
+    export_abc: BoolProperty(name="Alembic", default=True, description="Export Result: the deformed mesh per frame")
+    export_pkl: BoolProperty(name="PROX pkl", default=True, description="Export Result: PROX-layout results per frame")
+    export_npz: BoolProperty(name="npz", default=True, description="Export Result: the fitted parameters per frame")
 
 
 def scene_props(context_or_scene):

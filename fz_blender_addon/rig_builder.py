@@ -2,13 +2,16 @@
 
 Converts a ``core.body.rig.BodyRig`` (and the per-frame fits it came from) into:
 
-* an armature object ``<name> rig`` at the identity, one bone per rig bone with the
-  armature-space rest matrix ``rig.rest[j]`` (head at its translation, bone y axis = its y
-  column; the tail at the child's head when the child lies along y, else 5 cm along y);
+* an armature object ``<name> rig`` carrying the body's placement (``core.body.rig.upright``:
+  standing under the root joint at frame 1, turned about z to face where the body faces), its
+  rest pose upright at the object's origin in Blender's convention (z up, facing -y, feet on
+  z = 0); one bone per rig bone, its head at the joint, its tail at the child's head, its roll
+  turning the bone's z axis to the front; the model's bone names;
 * an action on it, written in bulk (``keyframe_points.add`` + ``foreach_set``): per pose bone
   the quaternion rotation, plus the location of the root (and of any bone that moves), so that
-  each bone's armature-space matrix at Blender frame ``index + 1`` equals ``rig.posed[t, j]``;
-* a mesh object ``<name>`` (the rest mesh, the rig's mean shape applied) with one vertex group
+  the armature deforms the rest mesh at Blender frame ``index + 1`` exactly as the fitted body
+  model poses it (world frame);
+* a mesh object ``<name>`` (the rest mesh, upright, the rig's mean shape baked in) with one vertex group
   per bone from the skinning weights and an Armature modifier, parented to the armature: Blender
   deforms it by linear blend skinning, i.e. to ``rig.skin(t)`` (world frame, metres);
 * on the mesh object, custom properties: method, recording, frames, the fitted parameters per
@@ -36,7 +39,6 @@ METHOD_COLORS = {  # linear RGB, distinct per method
     "smplify-d": (0.15, 0.65, 0.25),
 }
 OTHER_COLOR = (0.75, 0.55, 0.80)
-MIN_BONE_LENGTH, DEFAULT_BONE_LENGTH = 0.01, 0.05
 MOVING_LOCATION_M = 1e-5  # bones whose pose location exceeds this get location keyframes
 FPS = 30  # Kinect recordings
 METRIC_KEYS = ("nc", "vnc", "pm", "pm_sq")  # stored per frame on a body (plus time_s)
@@ -51,8 +53,64 @@ def recording_index(frame_number: int) -> int:
     return int(frame_number) - 1
 
 
-def body_name(method: str, recording: str) -> str:
+# What made a body: Fit Sequence, Fit Body, Compare Methods. Re-running one on the same method
+# and recording replaces its own body (``find_result``); the three never replace each other.
+SEQUENCE_ROLE, FRAME_ROLE, COMPARE_ROLE = "sequence", "frame", "compare"
+
+
+def body_name(method: str, recording: str, role: str = SEQUENCE_ROLE, frame_number: int | None = None) -> str:
+    """``<method> <recording>`` (a sequence), ``... frame <n>`` (Fit Body), ``... compare <n>``
+    (Compare Methods); n: the Blender frame. At most 57 characters with PROX's recording names
+    (29) and a 4-digit frame, so ``<name> rig`` stays within Blender's 63."""
+    if role == FRAME_ROLE:
+        return f"{method} {recording} frame {frame_number}"
+    if role == COMPARE_ROLE:
+        return f"{method} {recording} compare {frame_number}"
     return f"{method} {recording}"
+
+
+def find_result(scene, role: str, method: str, recording: str, frame_number: int | None = None):
+    """The body a previous run of the same operator made for ``method`` on ``recording`` (and,
+    for Compare Methods, the same frame), or None."""
+    for o in bodies(scene, recording):
+        if o.get("fz_role", SEQUENCE_ROLE) == role and o.get("fz_method") == method and \
+                (role != COMPARE_ROLE or int(o.get("fz_role_frame", -1)) == int(frame_number)):
+            return o
+    return None
+
+
+def result_blocks(body) -> list:
+    """The data-blocks of one body: the body, its rig, their mesh, armature and action."""
+    out = [body, body.data]
+    rig = rig_of(body)
+    if rig is not None:
+        out += [rig, rig.data]
+        if rig.animation_data is not None and rig.animation_data.action is not None:
+            out.append(rig.animation_data.action)
+    return [x for x in out if x is not None]
+
+
+class Replacing:
+    """Moves the blocks of bodies being replaced out of the way of the new names (renamed to
+    ``~fz old <n>``) for a build; ``done()`` removes them, ``restore()`` gives them their names
+    back (the build failed: the scene is as before)."""
+
+    def __init__(self, old_bodies):
+        self.blocks = [x for b in old_bodies if b is not None for x in result_blocks(b)]
+        self.names = [x.name for x in self.blocks]
+        for i, x in enumerate(self.blocks):
+            x.name = f"~fz old {i}"
+
+    def restore(self) -> None:
+        for x, n in zip(self.blocks, self.names):
+            if _alive(x):
+                x.name = n
+
+    def done(self) -> None:
+        alive = [x for x in self.blocks if _alive(x)]
+        if alive:
+            bpy.data.batch_remove(alive)
+        self.blocks = []
 
 
 def method_material(b: convert.Builder, method: str):
@@ -122,34 +180,25 @@ def body_metrics(body) -> dict:
 
 
 # -- building ----------------------------------------------------------------------------------
-def _bone_lengths(rig) -> np.ndarray:
-    heads = rig.rest[:, :3, 3]
-    yaxes = rig.rest[:, :3, 1]
-    lengths = np.full(len(heads), DEFAULT_BONE_LENGTH)
-    for j in range(len(heads)):
-        kids = [c for c, p in enumerate(rig.parents) if p == j]
-        for c in kids:
-            d = heads[c] - heads[j]
-            n = float(np.linalg.norm(d))
-            if n > MIN_BONE_LENGTH and float(d @ yaxes[j]) > 0.999 * n:
-                lengths[j] = n
-                break
-    return lengths
-
-
 def _selected(view_layer) -> list:
     return [o for o in view_layer.objects if o.select_get(view_layer=view_layer)]
 
 
 def _create_bones(context, arm_obj, rig) -> list[str]:
-    """Edit bones of ``rig`` (rest matrices, parents); returns the bones' names as Blender
-    made them. Enters Edit mode on ``arm_obj`` alone (temporarily linked to the scene) and
-    leaves it; the user's selection and active object are restored."""
+    """Edit bones of an upright ``rig`` (``core.body.rig.upright``): heads at the rest joints,
+    tails towards the children (``bone_tails``), the roll turning each bone's z axis to the
+    front (``roll_axis``), parents. Returns the bones' names as Blender made them. Enters Edit
+    mode on ``arm_obj`` alone (temporarily linked to the scene) and leaves it; the user's
+    selection and active object are restored."""
+    from ..core.body.rig import bone_tails, roll_axis
+
     view_layer = context.view_layer
     coll = context.scene.collection
     coll.objects.link(arm_obj)
     prev_active = view_layer.objects.active
     prev_sel = _selected(view_layer)
+    heads = np.asarray(rig.rest, np.float64)[:, :3, 3]
+    tails = bone_tails(heads, rig.parents)
     try:
         for o in prev_sel:
             o.select_set(False, view_layer=view_layer)
@@ -158,13 +207,12 @@ def _create_bones(context, arm_obj, rig) -> list[str]:
         bpy.ops.object.mode_set(mode="EDIT")
         try:
             ebs = arm_obj.data.edit_bones
-            lengths = _bone_lengths(rig)
             made = []
             for j, name in enumerate(rig.bone_names):
                 eb = ebs.new(str(name))
-                eb.head = (0.0, 0.0, 0.0)
-                eb.tail = (0.0, float(lengths[j]), 0.0)
-                eb.matrix = Matrix(np.asarray(rig.rest[j], np.float64).tolist())
+                eb.head = tuple(heads[j])
+                eb.tail = tuple(tails[j])
+                eb.align_roll(tuple(roll_axis(heads[j], tails[j])))
                 made.append(eb)
             for j, p in enumerate(rig.parents):
                 if p >= 0:
@@ -269,6 +317,9 @@ def _metric_value(metrics: dict, key: str) -> float:
 
 def store_fit_properties(obj, method, recording, scene_name, data_root, model_name, fits, rig) -> None:
     """Custom properties of a body: what was fitted and how well (per frame and mean)."""
+    import uuid
+
+    obj["fz_uid"] = uuid.uuid4().hex  # one per build: an export folder knows which body it holds
     obj["fz_method"] = method
     obj["fz_recording"] = recording
     obj["fz_scene"] = scene_name
@@ -300,7 +351,10 @@ def build_body(b: convert.Builder, context, rig, fits, method: str, recording: s
     """Build (unlinked, through ``b``) the rig and mesh of one fitted body; returns
     (rig object, body object). ``fits``: the ``tasks.FrameFit`` list ``rig`` was built from,
     in order. ``offset``: (3,) metres, the rig object's location (side-by-side views)."""
+    from ..core.body.rig import upright
+
     name = name or body_name(method, recording)
+    rig = upright(rig)  # rest pose upright at the origin; the placement on the armature object
     T, J = rig.posed.shape[:2]
     if len(fits) != T:
         raise ValueError(f"body '{name}': {len(fits)} fits for a rig of {T} frames")
@@ -311,7 +365,10 @@ def build_body(b: convert.Builder, context, rig, fits, method: str, recording: s
     arm_obj.show_in_front = True
     names = _create_bones(context, arm_obj, rig)
     rest_bl = np.array([np.array(arm.bones[n].matrix_local, np.float64) for n in names])
-    quats, locs, scales = pose_channels(rest_bl, rig.parents, np.asarray(rig.posed, np.float64))
+    # Blender's bones point at their children, the model's need not: the same skinning maps
+    # (posed rest^-1) expressed on Blender's rest matrices
+    to_bl = np.linalg.inv(np.asarray(rig.rest, np.float64)) @ rest_bl
+    quats, locs, scales = pose_channels(rest_bl, rig.parents, np.asarray(rig.posed, np.float64) @ to_bl[None])
 
     frames = [blender_frame(f.index) for f in fits]
     action = b.track(bpy.data.actions.new(f"{name} action"))
@@ -354,8 +411,11 @@ def build_body(b: convert.Builder, context, rig, fits, method: str, recording: s
     mod.use_vertex_groups = True
     mod.use_deform_preserve_volume = False
     body.parent = arm_obj
+    world = np.array(rig.placement, np.float64)
     if offset is not None:
-        arm_obj.location = tuple(float(x) for x in offset)
+        world[:3, 3] += np.asarray(offset, np.float64)
+    arm_obj.matrix_world = Matrix(world.tolist())
+    arm_obj["fz_offset"] = [float(x) for x in (offset if offset is not None else (0.0, 0.0, 0.0))]
     store_fit_properties(body, method, recording, scene_name, data_root, model_name, fits, rig)
     return arm_obj, body
 

@@ -53,20 +53,22 @@ def fit_request(context, names=None, frames=None, methods=None, output: str = ""
         external_python=external_python(prefs))
 
 
-def _fmt(v, spec, unit=""):
-    return "n/a" if v is None or not np.isfinite(v) else f"{v:{spec}}{unit}"
-
-
 def summary(body) -> str:
+    """``NC 97.1 % ↑, VNC ..., PM 41.0 mm ↓, 3.2 s/frame``: the body's mean metrics."""
+    from ..fz_blender_addon.metric_text import metric_text, value_text
+
     m = body.get("fz_metrics_mean")
     if m is None:
         return ""
-    return (f"NC {_fmt(m.get('nc'), '.2f')}, VNC {_fmt(m.get('vnc'), '.2f')}, PM {_fmt(m.get('pm'), '.1f', ' mm')}, "
-            f"{_fmt(m.get('time_s'), '.1f', ' s')}/frame")
+    return ", ".join(metric_text(k, m.get(k)) for k in ("nc", "vnc", "pm")) + f", {value_text('time_s', m.get('time_s'))}/frame"
 
 
-def build_fits(operator, context, batch, collection_name: str, offset: float = 0.0, frame_range: bool = True):
-    """Bodies of every method of a ``tasks.FitBatch`` into a new collection; returns the bodies."""
+def build_fits(operator, context, batch, collection_name: str, offset: float = 0.0, frame_range: bool = True,
+               role: str = rig_builder.SEQUENCE_ROLE):
+    """Bodies of every method of a ``tasks.FitBatch`` into the collection ``collection_name``
+    (reused when it exists); returns the bodies. The body a previous run of the same operator
+    made for a method and recording (``rig_builder.find_result``) is replaced: the new one takes
+    its name, the old one is removed once the new one is built (kept when the build fails)."""
     scene = context.scene
     made = []
     direction = None
@@ -76,26 +78,45 @@ def build_fits(operator, context, batch, collection_name: str, offset: float = 0
         c2w, _ = tasks.camera_of(batch.data_root, batch.recording)
         x = np.array([c2w[0, 0], c2w[1, 0], 0.0])  # the camera's x axis, horizontal (z up)
         direction = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
-    with convert.Builder(scene) as b:
-        coll = convert.new_collection(b, collection_name)
-        coll["fz_recording"] = batch.recording
-        numbers = []
-        for i, (method, mf) in enumerate(batch.methods.items()):
-            if not mf.fits:
-                continue
-            mat = rig_builder.method_material(b, method)
-            shift = direction * offset * len(made) if direction is not None else None
-            rig, body = rig_builder.build_body(b, context, mf.rig, mf.fits, method, batch.recording, batch.scene_name,
-                                               batch.data_root, batch.model_name, material=mat, offset=shift)
-            if mf.out:
-                body["fz_results"] = mf.out
-            b.link_object(rig, coll)
-            b.link_object(body, coll)
-            made.append((rig, body))
-            numbers += [rig_builder.blender_frame(f.index) for f in mf.fits]
-        b.link_collection(coll)
-        if frame_range:
-            rig_builder.set_frame_range(b, scene, numbers)
+    fitted = [(m, mf) for m, mf in batch.methods.items() if mf.fits]
+    number = min(rig_builder.blender_frame(f.index) for _, mf in fitted for f in mf.fits) if fitted else 0
+    old = [rig_builder.find_result(scene, role, m, batch.recording, number) for m, _ in fitted]
+    replacing = rig_builder.Replacing(old)
+    try:
+        with convert.Builder(scene) as b:
+            coll = convert.find_collection(scene, collection_name)
+            new_coll = coll is None
+            if new_coll:
+                coll = convert.new_collection(b, collection_name)
+                coll["fz_recording"] = batch.recording
+            numbers = []
+            for method, mf in fitted:
+                mat = rig_builder.method_material(b, method)
+                shift = direction * offset * len(made) if direction is not None else None
+                name = rig_builder.body_name(method, batch.recording, role, number)
+                rig, body = rig_builder.build_body(b, context, mf.rig, mf.fits, method, batch.recording,
+                                                   batch.scene_name, batch.data_root, batch.model_name, name=name,
+                                                   material=mat, offset=shift)
+                for o in (rig, body):
+                    o["fz_role"] = role
+                    o["fz_role_frame"] = number
+                if mf.out:
+                    body["fz_results"] = mf.out
+                b.link_object(rig, coll)
+                b.link_object(body, coll)
+                made.append((rig, body))
+                numbers += [rig_builder.blender_frame(f.index) for f in mf.fits]
+            if new_coll:
+                b.link_collection(coll)
+            if frame_range:
+                rig_builder.set_frame_range(b, scene, numbers)
+    except BaseException:
+        replacing.restore()
+        raise
+    replaced = [n for n, x in zip(replacing.names, replacing.blocks) if x.get(convert.TAG) == rig_builder.BODY_KIND]
+    replacing.done()
+    if replaced:
+        operator.report({"INFO"}, "replaced the earlier result " + ", ".join(replaced))
     if numbers:
         scene.frame_set(min(numbers))
     rig_builder.select_only(context, [o for pair in made for o in pair], active=made[0][1] if made else None)
@@ -125,13 +146,14 @@ class _FitOperator(JobOperator):
         req.warm_start = bool(self.warm_start)
         return tasks.fit_work(req)
 
-    def _finish_one_method(self, context, batch, what: str, cancelled: str, frame_range: bool):
-        """Fit Body / Fit Sequence: the method's bodies into ``FZ <method> <recording>``."""
+    def _finish_one_method(self, context, batch, what: str, cancelled: str, frame_range: bool, role: str):
+        """Fit Body / Fit Sequence: the method's body into ``FZ <method> <recording>``."""
         if batch.fitted == 0:
             self.report({"WARNING"}, f"{what}: {cancelled}")
             return {"CANCELLED"}
         method = next(iter(batch.methods))
-        bodies = build_fits(self, context, batch, f"FZ {method} {batch.recording}", frame_range=frame_range)
+        bodies = build_fits(self, context, batch, f"FZ {method} {batch.recording}", frame_range=frame_range,
+                            role=role)
         self._report_done(batch, bodies, what)
         return {"FINISHED"}
 
@@ -159,7 +181,8 @@ class FZ_OT_fit_body(_FitOperator, bpy.types.Operator):
         return f"Fit {props.method} {rec} {name}", self._fit_work(context, names=[name])
 
     def finish(self, context, batch):
-        return self._finish_one_method(context, batch, "Fit Body", "cancelled", frame_range=False)
+        return self._finish_one_method(context, batch, "Fit Body", "cancelled", frame_range=False,
+                                       role=rig_builder.FRAME_ROLE)
 
 
 class FZ_OT_fit_sequence(_FitOperator, bpy.types.Operator):
@@ -181,7 +204,7 @@ class FZ_OT_fit_sequence(_FitOperator, bpy.types.Operator):
 
     def finish(self, context, batch):
         return self._finish_one_method(context, batch, "Fit Sequence", "cancelled before the first frame was fitted",
-                                       frame_range=True)
+                                       frame_range=True, role=rig_builder.SEQUENCE_ROLE)
 
 
 class FZ_OT_compare_methods(_FitOperator, bpy.types.Operator):
@@ -208,7 +231,7 @@ class FZ_OT_compare_methods(_FitOperator, bpy.types.Operator):
         props = scene_props(context)
         number = rig_builder.blender_frame(next(f.index for mf in batch.methods.values() for f in mf.fits))
         bodies = build_fits(self, context, batch, f"FZ compare {batch.recording} frame {number}",
-                            offset=float(props.compare_offset), frame_range=False)
+                            offset=float(props.compare_offset), frame_range=False, role=rig_builder.COMPARE_ROLE)
         missing = [m for m, mf in batch.methods.items() if not mf.fits]
         if missing:
             self.report({"WARNING"}, f"Compare Methods: no fit for {', '.join(missing)}")

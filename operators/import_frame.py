@@ -3,7 +3,8 @@
 For each frame the scene settings select (``0``, ``start:stop:step`` or names; the operator's
 ``frames`` overrides them): one object ``<recording> <frame>`` in the collection ``FZ <recording>``,
 a mesh with one vertex per scan point (``Frame.scan_world``, in order) and the points' colours in
-the ``Col`` attribute, shown and rendered as points through a geometry-nodes modifier.
+the ``Col`` attribute, shown and rendered as points through a geometry-nodes modifier, and keyed visible at its own
+Blender frame (index + 1) only, so that playing the recording shows one scan at a time.
 
 A frame that cannot be loaded or has an empty scan is skipped with a warning when several frames
 are imported; with one frame (or when none loads) the operator fails and builds nothing.
@@ -94,8 +95,12 @@ class FZ_OT_import_frame(bpy.types.Operator):
                 obj["fz_frame_index"] = int(index)
                 obj["fz_scene"] = scene_name
                 obj["fz_flags"] = ",".join(flags)
+                convert.key_visible_at(b, obj, int(index) + 1)  # Blender frame = index + 1, as the bodies
                 b.link_object(obj, coll)
 
+        first = min(index for *_, index in loaded) + 1
+        if not any(index + 1 == context.scene.frame_current for *_, index in loaded):
+            context.scene.frame_set(first)  # a scan shows at its own frame: go where one does
         for e in problems:
             self.report({"WARNING"}, f"skipped: {e}")
         points = sum(len(p) for _, p, *_ in loaded)

@@ -8,6 +8,9 @@ next to it in PROX's layout when left empty).
 Builds a collection ``FZ <scene>`` holding the room mesh (world frame) and a camera placed by
 cam2world with the colour camera's intrinsics, so that looking through it lines up with the
 colour image; the scene renders at the colour image's size and uses that camera.
+
+Run again on a scene already imported, it reuses the room and camera there (a missing one is
+rebuilt) and leaves the scene's camera and render settings alone.
 """
 from __future__ import annotations
 
@@ -21,6 +24,17 @@ from ..fz_blender_addon.properties import scene_props
 
 SCENE_MATERIAL = "FZ scene"
 SCENE_COLOR = (0.72, 0.72, 0.70)
+
+
+def existing_room(scene, scene_name: str):
+    """The room mesh of ``scene_name`` an earlier Import Scene put into ``scene``, or None."""
+    return next((o for o in scene.objects if o.get(convert.TAG) == "scene" and o.get("fz_scene") == scene_name), None)
+
+
+def existing_camera(scene, scene_name: str):
+    """The colour camera of ``scene_name`` an earlier Import Scene put into ``scene``, or None."""
+    return next((o for o in scene.objects if o.get(convert.TAG) == "camera" and o.get("fz_scene") == scene_name),
+                None)
 
 
 class FZ_OT_import_scene(bpy.types.Operator):
@@ -109,16 +123,27 @@ class FZ_OT_import_scene(bpy.types.Operator):
         else:
             scene, intr, color_path, rec = self._from_dataset(props, warnings)
 
+        room, cam = existing_room(context.scene, scene.name), existing_camera(context.scene, scene.name)
+        if room is not None and (cam is not None or scene.cam2world is None or intr is None):
+            for w in warnings:
+                self.report({"WARNING"}, w)
+            self.report({"INFO"}, f"Scene {scene.name} is already imported ({room.name}"
+                                  + (f", {cam.name}" if cam else "") + "): reused, nothing changed")
+            return {"FINISHED"}
+        reused = [o.name for o in (room, cam) if o is not None]
         with convert.Builder(context.scene) as b:
-            coll = convert.new_collection(b, f"FZ {scene.name}")
-            coll["fz_scene"] = scene.name
-            mat = convert.material(b, SCENE_MATERIAL, SCENE_COLOR)
-            room = convert.mesh_object(b, scene.name, scene.vertices, scene.faces, mat, kind="scene")
-            room["fz_scene"] = scene.name
-            room["fz_source"] = str(scene.path)
-            b.link_object(room, coll)
-            cam = None
-            if scene.cam2world is not None and intr is not None:
+            coll = convert.find_collection(context.scene, f"FZ {scene.name}")
+            new_coll = coll is None
+            if new_coll:
+                coll = convert.new_collection(b, f"FZ {scene.name}")
+                coll["fz_scene"] = scene.name
+            if room is None:
+                mat = convert.material(b, SCENE_MATERIAL, SCENE_COLOR)
+                room = convert.mesh_object(b, scene.name, scene.vertices, scene.faces, mat, kind="scene")
+                room["fz_scene"] = scene.name
+                room["fz_source"] = str(scene.path)
+                b.link_object(room, coll)
+            if cam is None and scene.cam2world is not None and intr is not None:
                 cam = convert.camera_object(b, f"{scene.name} camera", scene.cam2world, intr.fx, intr.fy,
                                             intr.cx, intr.cy, intr.width, intr.height)
                 cam["fz_scene"] = scene.name
@@ -128,10 +153,12 @@ class FZ_OT_import_scene(bpy.types.Operator):
                     img = convert.camera_background(b, cam, str(color_path), flip_x=True)
                     if img is None:
                         warnings.append(f"{color_path}: cannot read the colour image, the camera has no background")
-            b.link_collection(coll)
-            if cam is not None:
                 convert.match_render_to_camera(b, context.scene, cam, intr.fx, intr.fy, intr.width, intr.height)
+            if new_coll:
+                b.link_collection(coll)
 
+        if reused:
+            self.report({"INFO"}, f"reused {', '.join(reused)} (already imported)")
         for w in warnings:
             self.report({"WARNING"}, w)
         what = f"{len(scene.vertices)} vertices, {len(scene.faces)} faces"

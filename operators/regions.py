@@ -7,9 +7,11 @@ geometric, or the learned FZNet when configured), the shadow volume from
 ``core.fit.shadow_volume.truncated_shadow_volume``; both run in a worker thread.
 
 Builds two point objects, world frame, in the collection ``FZ regions <recording>``:
-``<recording> <frame> free zone`` (material ``FZ free zone``) and ``<recording> <frame> TSV``
-(the truncated shadow volume, material ``FZ shadow volume``), replacing earlier ones of the same
-frame. The panel's
+``<recording> f<n> free zone`` (material ``FZ free zone``) and ``<recording> f<n> TSV`` (the
+truncated shadow volume, material ``FZ shadow volume``; n: the Blender frame), replacing earlier
+ones of the same frame. Each shows at most the panel's "Points shown" of its points (picked at
+random, seeded: the free zone has tens of thousands, which would hide the body), drawn at the
+panel's point size, and is keyed visible at its own frame only, like the scans. The panel's
 checkboxes show or hide each kind.
 """
 from __future__ import annotations
@@ -25,12 +27,13 @@ from .job_operator import JobOperator
 FREE_ZONE_MATERIAL, FREE_ZONE_COLOR = "FZ free zone", (0.05, 0.80, 0.55)
 SHADOW_MATERIAL, SHADOW_COLOR = "FZ shadow volume", (0.55, 0.10, 0.85)
 FREE_ZONE_KIND, SHADOW_KIND = "free_zone", "shadow_volume"
-SHADOW_RADIUS_M = 0.004
-FREE_ZONE_RADIUS_FRACTION = 0.15  # of the free-zone grid spacing: the points stay apart
 
 
-def region_names(recording: str, frame: str) -> tuple[str, str]:
-    return f"{recording} {frame} free zone", f"{recording} {frame} TSV"  # Blender names: 63 characters
+def region_names(recording: str, frame_number: int) -> tuple[str, str]:
+    """Object names of a frame's regions: the recording and the Blender frame (PROX's frame
+    names are 30 characters: with the recording's 29 they would pass Blender's 63). The full
+    frame name is the objects' ``fz_frame``."""
+    return f"{recording} f{frame_number} free zone", f"{recording} f{frame_number} TSV"
 
 
 class FZ_OT_compute_regions(JobOperator, bpy.types.Operator):
@@ -74,7 +77,8 @@ class FZ_OT_compute_regions(JobOperator, bpy.types.Operator):
                           "both empty" + (f" ({'; '.join(regions.warnings)})" if regions.warnings else ""))
         scene = context.scene
         props = scene_props(context)
-        fz_name, sv_name = region_names(regions.recording, regions.frame)
+        number = rig_builder.blender_frame(regions.index)
+        fz_name, sv_name = region_names(regions.recording, number)
         old = [o for o in scene.objects if o.get("fz_kind") in (FREE_ZONE_KIND, SHADOW_KIND)
                and o.get("fz_recording") == regions.recording and o.get("fz_frame") == regions.frame]
         made = []
@@ -85,24 +89,28 @@ class FZ_OT_compute_regions(JobOperator, bpy.types.Operator):
                 coll = convert.new_collection(b, coll_name)
                 coll["fz_recording"] = regions.recording
                 b.link_collection(coll)
-            radius = max(0.002, FREE_ZONE_RADIUS_FRACTION * float(regions.info.get("grid_spacing", 0.03)))
-            for name, pts, mat_name, color, kind, r in (
-                    (fz_name, regions.free_zone, FREE_ZONE_MATERIAL, FREE_ZONE_COLOR, FREE_ZONE_KIND, radius),
-                    (sv_name, regions.shadow_volume, SHADOW_MATERIAL, SHADOW_COLOR, SHADOW_KIND, SHADOW_RADIUS_M)):
-                if len(pts) == 0:
+            radius = float(props.region_point_size)
+            for name, all_pts, mat_name, color, kind in (
+                    (fz_name, regions.free_zone, FREE_ZONE_MATERIAL, FREE_ZONE_COLOR, FREE_ZONE_KIND),
+                    (sv_name, regions.shadow_volume, SHADOW_MATERIAL, SHADOW_COLOR, SHADOW_KIND)):
+                if len(all_pts) == 0:
                     continue
+                pts, _ = convert.subsample(all_pts, int(props.region_points))
                 mat = convert.material(b, mat_name, color)
-                obj = convert.point_cloud_object(b, name, pts, None, mat, radius=r, kind=kind)
+                obj = convert.point_cloud_object(b, name, pts, None, mat, radius=radius, kind=kind)
+                convert.key_visible_at(b, obj, number)
                 obj["fz_recording"] = regions.recording
                 obj["fz_frame"] = regions.frame
                 obj["fz_frame_index"] = int(regions.index)
                 obj["fz_centre"] = [float(x) for x in regions.centre]
                 obj["fz_centre_source"] = regions.centre_source if self._around is None else f"fit {self._around}"
-                obj["fz_points"] = int(len(pts))
+                obj["fz_points"] = int(len(all_pts))  # computed; the object shows ``len(pts)`` of them
+                obj["fz_shown_points"] = int(len(pts))
                 b.link_object(obj, coll)
                 made.append((obj, name))
-        if old:  # replaced: remove the earlier objects of this frame (and their meshes)
+        if old:  # replaced: remove the earlier objects of this frame (their meshes, visibility keys)
             data = [o.data for o in old if o.data is not None and o.data.users <= 1]
+            data += [o.animation_data.action for o in old if o.animation_data and o.animation_data.action]
             bpy.data.batch_remove([*old, *data])
         for obj, name in made:  # take the plain names the removed objects held
             if obj.name != name:

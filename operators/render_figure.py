@@ -41,7 +41,7 @@ def figure_bodies(scene, recording: str, frame_number: int, active=None) -> list
 
 
 def resolve_path(path: str, default_name: str) -> str:
-    path = common.abspath(path.strip()) if path and path.strip() else default_name
+    path = common.output_path(path.strip()) if path and path.strip() else default_name
     path = os.path.abspath(path)
     if os.path.isdir(path) or path.endswith(os.sep):
         path = os.path.join(path, default_name)

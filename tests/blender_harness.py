@@ -594,6 +594,9 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
         @step("import_scene_file")
         def _():
             settings(root="", rec="")
+            # the dataset's import above is reused by a second import: remove it to import afresh
+            earlier = [o for o in scene.objects if o.get("fz_kind") in ("scene", "camera") and o.get("fz_scene") == SCENE]
+            bpy.data.batch_remove(earlier + [o.data for o in earlier])
             before = counts()
             res_guess = call(bpy.ops.fz.import_scene, filepath=str(data_root / "scenes" / f"{SCENE}.ply"))
             mid = counts()
@@ -885,14 +888,13 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             key_frames = sorted({round(k.co[0], 3) for fc in fcurves for k in fc.keyframe_points})
             rig = rig_of_body(body)
             bone_err, skin_err = [], []
+            off = np.asarray(rig_obj["fz_offset"], np.float64)  # side by side: moved along
             for t, f in enumerate(body["fz_frame_numbers"]):
                 scene.frame_set(int(f))
-                posed = np.array([np.array(rig_obj.matrix_world) @ np.array(rig_obj.pose.bones[n].matrix)
+                heads = np.array([(np.array(rig_obj.matrix_world) @ np.array(rig_obj.pose.bones[n].matrix))[:3, 3]
                                   for n in rig.bone_names])
-                off = np.eye(4)
-                off[:3, 3] = np.array(rig_obj.matrix_world)[:3, 3]
-                bone_err.append(float(np.abs(posed - off[None] @ rig.posed[t]).max()))
-                skin_err.append(float(np.abs(world_vertices(body) - (rig.skin(t) + off[:3, 3])).max()))
+                bone_err.append(float(np.abs(heads - (rig.posed[t, :, :3, 3] + off)).max()))
+                skin_err.append(float(np.abs(world_vertices(body) - (rig.skin(t) + off)).max()))
             mods = [(m.type, m.object.name if getattr(m, "object", None) else None) for m in body.modifiers]
             return {
                 "name": body.name, "rig": rig_obj.name if rig_obj else None, "rig_type": rig_obj.type if rig_obj else None,
@@ -903,7 +905,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
                 "rig_vertices": int(len(rig.rest_vertices)), "modifiers": mods,
                 "parent_is_rig": body.parent == rig_obj, "rig_matrix_identity_rotation":
                     bool(np.allclose(np.array(rig_obj.matrix_world)[:3, :3], np.eye(3))) if rig_obj else False,
-                "rig_location": list(rig_obj.location) if rig_obj else None,
+                "rig_location": list(rig_obj["fz_offset"]) if rig_obj else None,
                 "fcurves": len(fcurves), "key_counts": key_counts, "key_frames": key_frames,
                 "quaternion_fcurves": sum(fc.data_path.endswith("rotation_quaternion") for fc in fcurves),
                 "location_fcurves": sum(fc.data_path.endswith(".location") for fc in fcurves),
@@ -1098,7 +1100,9 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
                 data_root=str(data_root), recording=REC_F, frame=FR[0], overrides=tuple(FAST_OVERRIDES),
                 params=rb.body_params(body, 0)))).run_sync()
             first = {"names": sorted(o.name for o in objs.values()),
-                     "points": {"free_zone": len(fz.data.vertices), "shadow_volume": len(sv.data.vertices)},
+                     "points": {"free_zone": fz["fz_points"], "shadow_volume": sv["fz_points"]},
+                     "shown": {"free_zone": len(fz.data.vertices), "shadow_volume": len(sv.data.vertices)},
+                     "points_limit": scene.fz_fit.region_points,
                      "materials": [fz.data.materials[0].name, sv.data.materials[0].name],
                      "colors": [list(fz.data.materials[0].diffuse_color)[:3],
                                 list(sv.data.materials[0].diffuse_color)[:3]],
@@ -1146,22 +1150,23 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             batch = captured.get(tuple(tasks.THREE_METHODS))
             real = tasks.fit_work
             tasks.fit_work = lambda req: (lambda progress, should_stop: batch)
-            colls = set(bpy.data.collections)
+            n_colls = len(bpy.data.collections)
             try:
                 scene.fz_fit.compare_offset = 1.0
                 res = call(bpy.ops.fz.compare_methods)
             finally:
                 tasks.fit_work = real
                 scene.fz_fit.compare_offset = 0.0
-            coll = next((c for c in bpy.data.collections if c not in colls), None)
-            rigs = {o.get("fz_method"): list(o.location) for o in coll.objects if o.get("fz_kind") == "rig"} if coll else {}
+            coll = scene.collection.children.get(f"FZ compare {REC_F} frame 1")  # the same frame: replaced in place
+            rigs = {o.get("fz_method"): list(o["fz_offset"]) for o in coll.objects if o.get("fz_kind") == "rig"} if coll else {}
             new_name = coll.name if coll else None
             c2w = ds.cam2world(ds.scene_name(REC_F))
             x = np.array([c2w[0, 0], c2w[1, 0], 0.0])
             x /= np.linalg.norm(x)
             body = next(o for o in coll.objects if o.get("fz_kind") == "body" and o.get("fz_method") == "prox-d")
             return {"call": res, "rig_locations": rigs, "camera_x": x.tolist(), "prox_d": body_facts(body),
-                    "collection": new_name}
+                    "collection": new_name, "new_collections": len(bpy.data.collections) - n_colls,
+                    "bodies_in_collection": sum(o.get("fz_kind") == "body" for o in coll.objects)}
 
         @step("build_failures")
         def _():
@@ -1223,10 +1228,10 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             sel_before = sorted(o.name for o in bpy.context.selected_objects)
             range_before = [scene.frame_start, scene.frame_end, scene.frame_current]
             res = call(bpy.ops.fz.export_result, directory=str(folder))
-            base = folder / f"ours_{REC_F}"
-            files = {ext: (base.with_suffix(ext)).is_file() for ext in (".fbx", ".abc", ".npz")}
+            base = folder / f"ours_{REC_F}" / f"ours_{REC_F}"  # a folder per body
+            files = {ext: (base.with_suffix(ext)).is_file() for ext in (".fbx", ".glb", ".abc", ".npz")}
             sizes = {ext: base.with_suffix(ext).stat().st_size for ext in files if files[ext]}
-            pkls = [writer.fit_paths(folder / "ours", REC_F, fr)["pkl"] for fr in FR]
+            pkls = [writer.fit_paths(base.parent / "ours", REC_F, fr)["pkl"] for fr in FR]
             npz = dict(np.load(base.with_suffix(".npz"))) if files[".npz"] else {}
             pkl0 = writer.read_fit(pkls[0]) if pkls[0].is_file() else {}
             stored = rb.body_params(body)
@@ -1241,8 +1246,8 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             errs = {}
             for kind in ("fbx", "abc"):
                 before_objs = set(bpy.data.objects)
-                if kind == "fbx":
-                    bpy.ops.import_scene.fbx(filepath=str(base.with_suffix(".fbx")), anim_offset=0.0)
+                if kind == "fbx":  # Blender's default import options
+                    bpy.ops.import_scene.fbx(filepath=str(base.with_suffix(".fbx")))
                 else:
                     bpy.ops.wm.alembic_import(filepath=str(base.with_suffix(".abc")), as_background_job=False)
                 new = [o for o in bpy.data.objects if o not in before_objs]

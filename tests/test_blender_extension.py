@@ -128,7 +128,7 @@ def test_import_scene_from_a_ply_file(facts):
     assert s["guess"] == {"result": ["FINISHED"], "error": None}
     assert s["explicit"] == {"result": ["FINISHED"], "error": None}
     assert s["mid"]["cameras"] - s["before"]["cameras"] == 1  # cam2world found next to the ply
-    assert s["after"]["cameras"] - s["mid"]["cameras"] == 1
+    assert s["after"]["cameras"] == s["mid"]["cameras"]  # the same scene again: its room and camera reused
     assert s["mid"]["images"] == s["before"]["images"]  # no recording: no background
 
 

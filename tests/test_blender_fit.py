@@ -132,7 +132,7 @@ def test_keyframes_written_per_bone_for_every_fitted_frame(facts):
 
 def test_armature_reproduces_the_rig(facts):
     b = facts["fit_sequence"]["body"]
-    assert b["bone_error"] < 1e-4  # every bone's armature-space matrix = rig.posed[t, j]
+    assert b["bone_error"] < 1e-4  # every bone's head in the world = the rig's joint at frame t
     assert b["skin_error"] < 1e-3  # Blender's armature-deformed mesh = rig.skin(t), metres
 
 
@@ -156,7 +156,7 @@ def test_panel_follows_the_active_body(facts):
     s = facts["fit_sequence"]
     assert s["panel_polls"] == {"body": True, "rig": True, "room": False}
     labels = s["panel_labels"]
-    for needed in ("NC", "VNC", "PM", "Time", "mean", "this frame"):
+    for needed in ("NC ↑", "VNC ↑", "PM ↓", "Time ↓", "mean", "this frame"):
         assert needed in labels
     assert any(lbl.endswith(" mm") for lbl in labels) and any(lbl.endswith(" s") for lbl in labels)
     assert all(s["panel_operators"].values()) and s["panel_bad_props"] == []
@@ -196,10 +196,12 @@ def test_compute_regions_builds_two_point_objects(facts, fixture):
     r = facts["regions"]
     rec, f0 = fixture["recording"], fixture["frames"][0]
     assert r["call"] == {"result": ["FINISHED"], "error": None}
-    assert r["names"] == sorted([f"{rec} {f0} free zone", f"{rec} {f0} TSV"])
+    assert r["names"] == sorted([f"{rec} f1 free zone", f"{rec} f1 TSV"])  # n: the Blender frame of {f0}
     assert r["points"]["free_zone"] > 50 and r["points"]["shadow_volume"] > 50
-    assert r["points"] == r["engine_points"]  # the engine's points, one vertex each
-    assert sorted(r["evaluated_points"]) == sorted(r["points"].values())  # shown and rendered as points
+    assert r["points"] == r["engine_points"]  # the engine's points counted on the objects ...
+    for k in ("free_zone", "shadow_volume"):  # ... and a sparse display of them, one vertex each
+        assert r["shown"][k] == min(r["points"][k], r["points_limit"])
+    assert sorted(r["evaluated_points"]) == sorted(r["shown"].values())  # shown and rendered as points
     assert r["materials"] == ["FZ free zone", "FZ shadow volume"] and r["colors"][0] != r["colors"][1]
     assert r["collection"] == [f"FZ regions {rec}"]
     assert r["centre_source"] == f"fit ours {rec}"  # around the selected fit
@@ -241,6 +243,7 @@ def test_compare_side_by_side(facts):
     assert np.allclose(locs["ours"], 0.0)
     assert np.allclose(locs["prox-d"], 1.0 * x, atol=1e-6) and np.allclose(locs["smplify-d"], 2.0 * x, atol=1e-6)
     assert s["prox_d"]["skin_error"] < 1e-3  # still the rig, moved along
+    assert s["new_collections"] == 0 and s["bodies_in_collection"] == 3  # the same frame again: replaced in place
 
 
 # -- figure ------------------------------------------------------------------------------------------------------
@@ -271,7 +274,7 @@ def test_render_figure_restores_the_scene(facts):
 def test_export_result_files(facts):
     e = facts["export"]
     assert e["call"] == {"result": ["FINISHED"], "error": None}
-    assert e["files"] == {".fbx": True, ".abc": True, ".npz": True} and min(e["sizes"].values()) > 1000
+    assert e["files"] == {".fbx": True, ".glb": True, ".abc": True, ".npz": True} and min(e["sizes"].values()) > 1000
     assert e["pkls"] == [True, True]
     assert e["npz_shapes"]["transl"] == [2, 3] and e["npz_shapes"]["frames"] == [2]
     assert {"metric_nc", "metric_vnc", "metric_pm", "metric_time_s", "rig_betas"} <= set(e["npz_keys"])
@@ -283,7 +286,7 @@ def test_export_result_files(facts):
 def test_fbx_and_alembic_round_trip(facts):
     rt = facts["export"]["roundtrip"]
     assert rt["fbx"]["objects"] == ["ARMATURE", "MESH"]
-    assert max(rt["fbx"]["errors"]) < 1e-3  # FBX re-imported (offset 0) shows the same mesh at every frame
+    assert max(rt["fbx"]["errors"]) < 1e-3  # FBX re-imported (Blender's defaults) shows the same mesh at every frame
     assert "MESH" in rt["abc"]["objects"] and max(rt["abc"]["errors"]) < 1e-3
 
 

@@ -82,7 +82,8 @@ def test_properties_come_from_the_rna(picture):
     assert [main[k]["name"] for k in main] == ["Data root", "Recording", "Frames", "Method"]
     assert main["data_root"]["value"] == tree["fixture"]["root"] and main["data_root"]["subtype"] == "DIR_PATH"
     assert main["recording"]["value"] == tree["fixture"]["recording"]
-    assert main["method"]["display"] == "Ours" and main["method"]["items"] == ["Ours", "PROX-D", "SMPLify-D"]
+    items = main["method"]["items"]  # the engine's methods, the main three first
+    assert main["method"]["display"] == "Ours" and items[:3] == ["Ours", "PROX-D", "SMPLify-D"] and len(items) >= 3
     assert all(p["exists"] for p in _items(tree, "prop"))
     toggles = {p["prop"]: p for p in _items(tree, "prop", "FZ_PT_analyse") if p["rna_type"] == "BOOLEAN"}
     assert set(toggles) == {"show_free_zone", "show_shadow_volume"} and all(p["toggle"] for p in toggles.values())
@@ -91,9 +92,10 @@ def test_properties_come_from_the_rna(picture):
 @pytest.mark.blender
 def test_metrics_box_shows_the_fit(picture):
     labels = [lbl["text"] for lbl in _items(picture["tree"], "label", "FZ_PT_body")]
-    for needed in ("mean", "this frame", "NC", "VNC", "PM", "Time"):
+    for needed in ("mean", "this frame", "NC ↑", "VNC ↑", "PM ↓", "Time ↓"):
         assert needed in labels, labels
-    for key, pattern in (("NC", r"\d\.\d{3}"), ("VNC", r"\d\.\d{3}"), ("PM", r"\d+\.\d mm"), ("Time", r"\d+\.\d s")):
+    for key, pattern in (("NC ↑", r"\d+\.\d %"), ("VNC ↑", r"\d+\.\d %"), ("PM ↓", r"\d+\.\d mm"),
+                         ("Time ↓", r"\d+\.\d s")):
         i = labels.index(key)
         mean, this = labels[i + 1], labels[i + 2]
         assert re.fullmatch(pattern, mean) and re.fullmatch(pattern, this), (key, mean, this)

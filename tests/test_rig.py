@@ -38,3 +38,40 @@ def test_smplx_rig_close_to_forward(tmp_path):
     rig = build_rig(m, [p])
     ref = m(**p).vertices[0].detach().numpy()
     assert np.abs(rig.skin(0) - ref).max() < 0.03  # pose correctives are not in an armature
+
+
+def _sitting_sequence(m, n=2):
+    torch.manual_seed(1)
+    seq = []
+    for t in range(n):
+        p = m.zero_params(1)
+        p["body_pose"] = torch.randn(1, 3 * m.num_body_joints) * 0.2
+        p["global_orient"] = torch.tensor([[1.5708, 0.3 * t, 0.0]])  # canonical y up -> world z up, turning
+        p["transl"] = torch.tensor([[3.0, -1.0 + 0.1 * t, 0.9]])
+        p["betas"] = torch.full((1, m.num_betas), 0.1 * t)
+        seq.append(p)
+    return seq
+
+
+def test_upright_rig_stands_at_the_origin_and_keeps_the_world_mesh(anny_model):
+    from core.body.rig import bone_tails, upright
+
+    m = anny_model
+    world = build_rig(m, _sitting_sequence(m))
+    rig = upright(world)
+    heads = rig.rest[:, :3, 3]
+    root = next(j for j, p in enumerate(rig.parents) if p < 0)
+    head_z = heads[[i for i, n in enumerate(rig.bone_names) if n.lower().startswith("head")][0], 2]
+    assert head_z - rig.rest_vertices[:, 2].min() > 1.0  # upright: the head a metre above the feet, z up
+    assert abs(rig.rest_vertices[:, 2].min()) < 1e-6  # standing on z = 0
+    assert np.linalg.norm(heads[root, :2]) < 1e-6 and 0.5 < heads[root, 2] < 1.3  # the root above the origin
+    nose_y = rig.rest_vertices[:, 1].min()
+    assert nose_y < -0.05 and abs(nose_y) > rig.rest_vertices[:, 1].max()  # facing -y: the front reaches further
+    p = rig.placement
+    assert np.allclose(p[:3, :3] @ p[:3, :3].T, np.eye(3)) and np.allclose(p[2, :3], [0, 0, 1])  # about z only
+    assert np.linalg.norm(p[:2, 3] - world.posed[0, root, :2, 3]) < 1e-9  # under the body at frame 1
+    for t in range(2):
+        v = rig.skin(t) @ p[:3, :3].T + p[:3, 3]
+        assert np.abs(v - world.skin(t)).max() < 1e-5  # the same mesh in the world, metres
+    tails = bone_tails(heads, rig.parents)
+    assert (np.linalg.norm(tails - heads, axis=1) > 0.005).all()
