@@ -43,6 +43,7 @@ class FigureResult:
     coverage: dict = field(default_factory=dict)   # render name -> fraction of pixels showing something
     seconds: dict = field(default_factory=dict)    # render name -> seconds
     warnings: list = field(default_factory=list)
+    crop: tuple = ()                               # (u0, v0, width) of the camera cells in the colour image, pixels
 
 
 class RenderState:
@@ -168,6 +169,49 @@ def _sun(b: convert.Builder, direction):
 
 
 def _body_centre(context, body) -> np.ndarray:
+    return _body_vertices(context, body).mean(0)
+
+
+CROP_MARGIN = 0.12  # of the bodies' extent, on each side
+
+
+def crop_box(uv: np.ndarray, width: int, height: int, aspect: float) -> tuple[float, float, float]:
+    """(u0, v0, crop width) in image pixels: the box around image points ``uv`` (N, 2) with a
+    margin, of the cell's ``aspect`` (width / height, in pixels), inside the image when it fits."""
+    lo, hi = uv.min(0), uv.max(0)
+    ext = hi - lo
+    lo, hi = lo - CROP_MARGIN * ext - 4, hi + CROP_MARGIN * ext + 4
+    w = max(hi[0] - lo[0], (hi[1] - lo[1]) * aspect, 16.0)
+    w = min(w, float(width), float(height) * aspect)
+    h = w / aspect
+    cu, cv = (lo + hi) / 2.0
+    u0 = float(np.clip(cu - w / 2.0, 0.0, width - w))
+    v0 = float(np.clip(cv - h / 2.0, 0.0, height - h))
+    return u0, v0, float(w)
+
+
+def _project(c2w, intr, points) -> np.ndarray:
+    """(N, 2) pixel coordinates (OpenCV, the mirrored colour image) of world points (N, 3)."""
+    w2c = np.linalg.inv(np.asarray(c2w, np.float64))
+    p = np.asarray(points, np.float64) @ w2c[:3, :3].T + w2c[:3, 3]
+    z = np.maximum(p[:, 2], 1e-6)
+    return np.stack([intr.fx * p[:, 0] / z + intr.cx, intr.fy * p[:, 1] / z + intr.cy], axis=1)
+
+
+def _side_focal(side_c2w, points, cw: int, ch: int, f: float) -> float:
+    """The focal length (pixels) at which ``points`` fill a cw x ch side view centred on the
+    camera's axis, with the crop margin (never wider than ``f``'s field of view)."""
+    w2c = np.linalg.inv(side_c2w)
+    p = np.asarray(points, np.float64) @ w2c[:3, :3].T + w2c[:3, 3]
+    z = np.maximum(p[:, 2], 1e-3)
+    half_u = float(np.abs(p[:, 0] / z).max()) * (1 + 2 * CROP_MARGIN)
+    half_v = float(np.abs(p[:, 1] / z).max()) * (1 + 2 * CROP_MARGIN)
+    fit = min((cw / 2.0) / max(half_u, 1e-6), (ch / 2.0) / max(half_v, 1e-6))
+    return max(f, fit)
+
+
+def _body_vertices(context, body) -> np.ndarray:
+    """(V, 3) world vertices of a body as Blender shows it now (deformed)."""
     dg = context.evaluated_depsgraph_get()
     ev = body.evaluated_get(dg)
     mesh = ev.to_mesh()
@@ -178,26 +222,41 @@ def _body_centre(context, body) -> np.ndarray:
         ev.to_mesh_clear()
     m = np.array(body.matrix_world)
     v = co.reshape(-1, 3).astype(np.float64)
-    return (v @ m[:3, :3].T + m[:3, 3]).mean(0)
+    return v @ m[:3, :3].T + m[:3, 3]
 
 
-def legend_lines(recording, frame_name, frame_number, bodies) -> list[str]:
-    from .metric_text import metric_text, value_text
+def legend_lines(recording, frame_name, frame_number, bodies, scans: bool = False, regions: bool = False) -> list[str]:
+    """The legend cell's text: the frame, each method's metrics in their units (the better
+    direction in a header: the raster font has no arrows), what the side views' points are."""
+    from .metric_text import FORMATS, value_text
     from .rig_builder import body_metrics, frame_slot
 
-    lines = [recording, f"frame {frame_number}: {frame_name}", ""]
+    lines = [recording, f"frame {frame_number}: {frame_name}",
+             "NC, VNC: higher is better; PM: lower"]
     for method, body in bodies:
         slot = frame_slot(body, frame_number)
         m = {k: v[slot] for k, v in body_metrics(body).items()} if slot is not None else {}
-        lines.append(f"{method}: {metric_text('nc', m.get('nc'))}  {metric_text('vnc', m.get('vnc'))}")
-        lines.append(f"   {metric_text('pm', m.get('pm'))}  {value_text('time_s', m.get('time_s'))}")
+        lines.append(f"{method}: " + "  ".join(f"{FORMATS[k][0]} {value_text(k, m.get(k))}" for k in ("nc", "vnc", "pm")))
+    if scans:
+        lines.append("side: pink points = the depth scan")
+    if regions:
+        lines.append("teal = free zone, violet = shadow volume")
     return lines
 
 
+def _home(rig) -> tuple:
+    """Where a rig stands without the side-by-side offset (its placement)."""
+    off = np.asarray(rig.get("fz_offset", (0.0, 0.0, 0.0)), np.float64)
+    return tuple(np.asarray(rig.location, np.float64) - off)
+
+
 def figure_steps(context, bodies, data_root: str, recording: str, frame_name: str, frame_number: int, path: str,
-                 cell_width: int = CELL_WIDTH, samples: int = SAMPLES):
+                 cell_width: int = CELL_WIDTH, samples: int = SAMPLES, regions: bool = False):
     """Generator: render and compose the figure (see the module docstring). ``bodies``:
-    [(method, body object)], each with a fit at Blender frame ``frame_number``."""
+    [(method, body object)], each with a fit at Blender frame ``frame_number``. The camera
+    views are cropped to the bodies (one crop for all, so they compare), the side views
+    framed on each body; ``regions``: the frame's free zone and shadow volume in the side
+    views too."""
     import time
 
     from ..core import figure as tiles
@@ -225,7 +284,32 @@ def figure_steps(context, bodies, data_root: str, recording: str, frame_name: st
             scene.collection.objects.link(o)
         scans = [o for o in scene.objects if o.get(TAG) == "scan" and o.get("fz_recording") == recording
                  and o.get("fz_frame") == frame_name]
+        region_objs = [o for o in scene.objects if o.get(TAG) in ("free_zone", "shadow_volume")
+                       and o.get("fz_recording") == recording and o.get("fz_frame") == frame_name] if regions else []
+        if regions and not region_objs:
+            result.warnings.append(f"no regions of frame {frame_number} to show: run Compute Regions first")
         rooms = [o for o in scene.objects if o.get(TAG) == "scene"]
+        # one crop of the colour camera for every body: the bodies fill the camera cells
+        verts = {}
+        for method, body in bodies:
+            state = RenderState(scene)
+            try:
+                rig = rig_of(body)
+                if rig is not None:
+                    state.move(rig, _home(rig))
+                scene.frame_set(int(frame_number))
+                verts[method] = _body_vertices(context, body)
+            finally:
+                state.restore()
+        u0, v0, crop_w = crop_box(np.concatenate([_project(c2w, intr, v) for v in verts.values()]),
+                                  intr.width, intr.height, cw / ch)
+        s = cw / crop_w
+        cropped = convert.camera_object(tmp, "FZ figure crop camera", c2w, intr.fx * s, intr.fy * s,
+                                        (intr.cx - u0) * s, (intr.cy - v0) * s, cw, ch)
+        scene.collection.objects.link(cropped)
+        temps.append(cropped)
+        colour_crop = colour[int(round(v0)):int(round(v0 + crop_w / (cw / ch))), int(round(u0)):int(round(u0 + crop_w))]
+        result.crop = (u0, v0, crop_w)
         cam_cells, side_cells = [], []
         done = 0
         for method, body in bodies:
@@ -234,23 +318,24 @@ def figure_steps(context, bodies, data_root: str, recording: str, frame_name: st
                 state = RenderState(scene)
                 try:
                     if rig is not None:
-                        state.move(rig, (0.0, 0.0, 0.0))  # side-by-side offsets do not belong in the figure
+                        state.move(rig, _home(rig))  # side-by-side offsets do not belong in the figure
                     scene.frame_set(int(frame_number))
                     scene.world = world
                     out = os.path.join(tmpdir, f"{len(cam_cells) + len(side_cells):02d}.png")
                     if view_name == "camera":
                         state.show_only([body, sun])
-                        _apply_settings(scene, kinect, cw, ch, convert.pixel_aspect(intr.fx, intr.fy), True, samples, out)
+                        _apply_settings(scene, cropped, cw, ch, convert.pixel_aspect(intr.fx, intr.fy), True, samples, out)
                     else:
                         centre = _body_centre(context, body)
                         side_c2w = tiles.side_view_cam2world(centre, cam_pos, distance=SIDE_DISTANCE_M)
-                        f = cw / (2.0 * math.tan(math.radians(SIDE_FOV_DEG) / 2.0))
+                        f = _side_focal(side_c2w, verts[method], cw, ch,
+                                        cw / (2.0 * math.tan(math.radians(SIDE_FOV_DEG) / 2.0)))
                         side = convert.camera_object(tmp, "FZ figure side camera", side_c2w, f, f, (cw - 1) / 2.0,
                                                      (ch - 1) / 2.0, cw, ch)
                         side.data.clip_start = max(0.05, SIDE_DISTANCE_M - 1.2)
                         scene.collection.objects.link(side)
                         temps.append(side)
-                        state.show_only([body, sun, *rooms, *scans])
+                        state.show_only([body, sun, *rooms, *scans, *region_objs])
                         _apply_settings(scene, side, cw, ch, (1.0, 1.0), False, samples, out, denoise=True)
                     t0 = time.monotonic()
                     bpy.ops.render.render(write_still=True)
@@ -261,7 +346,7 @@ def figure_steps(context, bodies, data_root: str, recording: str, frame_name: st
                 key = f"{method} {view_name}"
                 if view_name == "camera":
                     result.coverage[key] = float((img[:, :, 3] > 127).mean())
-                    cam_cells.append(tiles.alpha_over(tiles.resize(colour, cw, ch), img))
+                    cam_cells.append(tiles.alpha_over(tiles.resize(colour_crop, cw, ch), img))
                 else:
                     diff = np.abs(img[:, :, :3].astype(np.float64) / 255.0 - _srgb(WORLD_COLOR)).max(axis=2)
                     result.coverage[key] = float((diff > 0.06).mean())
@@ -270,7 +355,8 @@ def figure_steps(context, bodies, data_root: str, recording: str, frame_name: st
                     result.warnings.append(f"the {view_name} view of {method} shows (almost) nothing")
                 done += 1
                 yield done, total, f"rendered {key}"
-        legend = tiles.text_cell(legend_lines(recording, frame_name, frame_number, bodies), cw, ch)
+        legend = tiles.text_cell(legend_lines(recording, frame_name, frame_number, bodies,
+                                              scans=bool(scans), regions=bool(region_objs)), cw, ch)
         cells = [[tiles.resize(colour, cw, ch), *cam_cells], [legend, *side_cells]]
         labels = ["colour image", *[m for m, _ in bodies]]
         grid, boxes = tiles.compose_grid(cells, col_labels=labels, row_labels=["camera", "side"], return_boxes=True)

@@ -130,9 +130,11 @@ class FZ_PT_analyse(_FZPanel, bpy.types.Panel):
         op = col.operator("fz.render_figure", text="Render Figure", icon="RENDER_STILL")
         if props is not None:
             op.cell_width, op.samples = props.figure_cell_width, props.figure_samples
+            op.regions = props.figure_regions
             row = col.row(align=True)
             row.prop(props, "figure_cell_width", text="Width")
             row.prop(props, "figure_samples", text="Samples")
+            col.prop(props, "figure_regions")
             col.prop(props, "figure_path", text="")
 
 

@@ -113,12 +113,14 @@ class FZ_SceneProperties(bpy.types.PropertyGroup):
                                    description="Render Figure: width of each cell in pixels")
     figure_samples: IntProperty(name="Samples", default=16, min=1, max=4096,
                                 description="Render Figure: Cycles samples per cell")
+    figure_regions: BoolProperty(name="Regions in figure", default=False,
+                                 description="Render Figure: the frame's free zone and shadow volume in the side views")
     export_dir: StringProperty(
         name="Export folder", subtype="DIR_PATH", default="//fz_export/",
         description="Where Export Result writes a folder per body: FBX, glTF, Alembic, PROX pkl results, the "
                     "parameters (.npz) (// = next to the .blend; ~/fz_fit_output/ until it is saved)")
     export_fbx: BoolProperty(name="FBX", default=True, description="Export Result: armature + mesh + animation (FBX)")
-    export_gltf: BoolProperty(name="glTF", default=True, description="Export Result: armature + mesh + animation (.glb)")
+    export_gltf: BoolProperty(name="glTF", default=False, description="Export Result: armature + mesh + animation (.glb)")
     export_abc: BoolProperty(name="Alembic", default=True, description="Export Result: the deformed mesh per frame")
     export_pkl: BoolProperty(name="PROX pkl", default=True, description="Export Result: PROX-layout results per frame")
     export_npz: BoolProperty(name="npz", default=True, description="Export Result: the fitted parameters per frame")

@@ -9,7 +9,8 @@ method, the recording and what made it), so two bodies never share a folder. For
   ``bake_anim_use_all_actions`` off: other bodies' actions drive the same bone names), covering
   frames 1 to the body's last, so that Blender's importer, with its defaults, puts every key
   back on its frame (FBX is Y-up: the exporter converts, importers convert back);
-* ``B/B.glb``: Blender's glTF exporter (binary glTF), the same armature, mesh and take, with
+* ``B/B.glb`` (``use_gltf``, off by default): Blender's glTF exporter (binary glTF), the same
+  armature, mesh and take, with
   every skinning influence (the body models weigh a vertex by up to 8 bones; glTF's usual 4
   move it by millimetres);
 * ``B/B.abc``: Blender's Alembic exporter, the deformed mesh per frame;
@@ -58,7 +59,9 @@ class FZ_OT_export_result(bpy.types.Operator):
     directory: StringProperty(name="Folder", subtype="DIR_PATH", default="", options={"SKIP_SAVE"},
                               description="Export folder; empty: the panel's export folder")
     use_fbx: BoolProperty(name="FBX", default=True, description="Armature + mesh with the animation (FBX)")
-    use_gltf: BoolProperty(name="glTF", default=True, description="Armature + mesh with the animation (binary glTF, .glb)")
+    use_gltf: BoolProperty(name="glTF", default=False,
+                           description="Armature + mesh with the animation (binary glTF, .glb). Off by default: after "
+                                       "it, the bpy module's Python exit can hang (seen with 4.5 after a fit)")
     use_abc: BoolProperty(name="Alembic", default=True, description="The deformed mesh per frame (Alembic)")
     use_pkl: BoolProperty(name="PROX pkl", default=True, description="PROX-layout results (pkl, ply, json) per frame")
     use_npz: BoolProperty(name="Parameters (.npz)", default=True, description="The fitted parameters per frame")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 
 import bpy
-from bpy.props import IntProperty, StringProperty
+from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from ..fz_blender_addon import common, rig_builder
 from .job_operator import JobOperator
@@ -64,6 +64,8 @@ class FZ_OT_render_figure(JobOperator, bpy.types.Operator):
     cell_width: IntProperty(name="Cell width", default=320, min=64, max=1920,
                             description="Width of each rendered cell in pixels (height from the camera's aspect)")
     samples: IntProperty(name="Samples", default=16, min=1, max=4096, description="Cycles samples per render")
+    regions: BoolProperty(name="Regions", default=False,
+                          description="Show the frame's free zone and shadow volume (Compute Regions) in the side views")
 
     def make_steps(self, context):
         from ..core.errors import FZError
@@ -77,7 +79,7 @@ class FZ_OT_render_figure(JobOperator, bpy.types.Operator):
         path = resolve_path(self.filepath or props.figure_path, f"fz_figure_{rec}_{number}.png")
         self._path = path
         steps = figure.figure_steps(context, bodies, str(ds.root), rec, name, number, path,
-                                    cell_width=self.cell_width, samples=self.samples)
+                                    cell_width=self.cell_width, samples=self.samples, regions=self.regions)
         return f"Figure of {rec} frame {number}", steps
 
     def finish(self, context, result):

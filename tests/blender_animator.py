@@ -265,7 +265,7 @@ def _child(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901 - o
             calls, files, roundtrip = [], {}, {}
             for body in bodies:
                 rb.select_only(bpy.context, [body], active=body)
-                calls.append(call(bpy.ops.fz.export_result, directory=str(folder)))
+                calls.append(call(bpy.ops.fz.export_result, directory=str(folder), use_gltf=True))
             for body in bodies:
                 stem = body.name.replace(" ", "_")
                 sub = folder / stem
@@ -319,8 +319,8 @@ def _child(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901 - o
         save()
         sys.stdout.flush()
         sys.stderr.flush()
-        # Blender's glTF add-on leaves a thread the interpreter's exit waits for (minutes): the
-        # facts are written, so leave at once
+        # after a glTF export of a fitted body the bpy module's Python exit can hang (minutes,
+        # after the leak report): the facts are written, so leave at once
         os._exit(0)
 
 

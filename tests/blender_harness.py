@@ -1229,7 +1229,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             range_before = [scene.frame_start, scene.frame_end, scene.frame_current]
             res = call(bpy.ops.fz.export_result, directory=str(folder))
             base = folder / f"ours_{REC_F}" / f"ours_{REC_F}"  # a folder per body
-            files = {ext: (base.with_suffix(ext)).is_file() for ext in (".fbx", ".glb", ".abc", ".npz")}
+            files = {ext: (base.with_suffix(ext)).is_file() for ext in (".fbx", ".abc", ".npz")}
             sizes = {ext: base.with_suffix(ext).stat().st_size for ext in files if files[ext]}
             pkls = [writer.fit_paths(base.parent / "ours", REC_F, fr)["pkl"] for fr in FR]
             npz = dict(np.load(base.with_suffix(".npz"))) if files[".npz"] else {}

@@ -274,7 +274,7 @@ def test_render_figure_restores_the_scene(facts):
 def test_export_result_files(facts):
     e = facts["export"]
     assert e["call"] == {"result": ["FINISHED"], "error": None}
-    assert e["files"] == {".fbx": True, ".glb": True, ".abc": True, ".npz": True} and min(e["sizes"].values()) > 1000
+    assert e["files"] == {".fbx": True, ".abc": True, ".npz": True} and min(e["sizes"].values()) > 1000
     assert e["pkls"] == [True, True]
     assert e["npz_shapes"]["transl"] == [2, 3] and e["npz_shapes"]["frames"] == [2]
     assert {"metric_nc", "metric_vnc", "metric_pm", "metric_time_s", "rig_betas"} <= set(e["npz_keys"])

@@ -86,7 +86,8 @@ def test_properties_come_from_the_rna(picture):
     assert main["method"]["display"] == "Ours" and items[:3] == ["Ours", "PROX-D", "SMPLify-D"] and len(items) >= 3
     assert all(p["exists"] for p in _items(tree, "prop"))
     toggles = {p["prop"]: p for p in _items(tree, "prop", "FZ_PT_analyse") if p["rna_type"] == "BOOLEAN"}
-    assert set(toggles) == {"show_free_zone", "show_shadow_volume"} and all(p["toggle"] for p in toggles.values())
+    assert {"show_free_zone", "show_shadow_volume"} <= set(toggles)
+    assert all(toggles[k]["toggle"] for k in ("show_free_zone", "show_shadow_volume"))
 
 
 @pytest.mark.blender

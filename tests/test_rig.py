@@ -75,3 +75,22 @@ def test_upright_rig_stands_at_the_origin_and_keeps_the_world_mesh(anny_model):
         assert np.abs(v - world.skin(t)).max() < 1e-5  # the same mesh in the world, metres
     tails = bone_tails(heads, rig.parents)
     assert (np.linalg.norm(tails - heads, axis=1) > 0.005).all()
+
+
+def test_upright_smplx_rig_keeps_the_world_mesh(tmp_path):
+    from smplx_synthetic import write_synthetic_smplx
+
+    from core.body.rig import upright
+    from core.body.smplx_model import SMPLXBody
+
+    m = SMPLXBody(write_synthetic_smplx(tmp_path / "SMPLX_NEUTRAL.npz"))
+    p = m.zero_params(1)
+    p["body_pose"] = torch.randn(1, 63) * 0.2
+    p["global_orient"] = torch.tensor([[1.5708, 0.0, 0.4]])
+    p["transl"] = torch.tensor([[0.5, 2.0, 1.0]])
+    world = build_rig(m, [p])
+    rig = upright(world)
+    assert abs(rig.rest_vertices[:, 2].min()) < 1e-6 and rig.rest_vertices[:, 2].max() > 0.3  # standing on z = 0
+    assert np.linalg.norm(rig.rest[0, :2, 3]) < 1e-6  # the root above the origin
+    v = rig.skin(0) @ rig.placement[:3, :3].T + rig.placement[:3, 3]
+    assert np.abs(v - world.skin(0)).max() < 1e-5

@@ -4,8 +4,12 @@ Blender's armature deformation is linear blend skinning: a vertex goes to
 ``sum_k w_k M_pose[j_k] M_rest[j_k]^-1 v_rest``, with the bones' armature-space rest and posed
 matrices. So a body model's skeleton (``model.skeleton(**params)``) maps onto an armature
 exactly: rest matrices at the body's rest pose (canonical frame, at the origin), posed
-matrices per frame in the world frame, the armature object at the identity. The shape is
-fixed for an animation (the fit's mean ``betas``): a changing shape cannot be an armature.
+matrices per frame in the world frame, the armature object at the identity (``build_rig``).
+``upright`` turns that into what animators and other tools expect: the rest pose upright in
+Blender's convention (z up, facing -y, standing on the origin), the posed matrices in armature
+space and the placement on the armature object; ``bone_tails`` and ``roll_axis`` give the
+bones a direction and a roll. The shape is fixed for an animation (the fit's mean ``betas``):
+a changing shape cannot be an armature.
 """
 from __future__ import annotations
 
