@@ -32,12 +32,11 @@ from __future__ import annotations
 import json
 import os
 import re
+from pathlib import Path
 
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, StringProperty
-
-from pathlib import Path
 
 from ..fz_blender_addon import common, rig_builder
 from ..fz_blender_addon.preferences import body_model_request, get_preferences

@@ -51,7 +51,9 @@ def test_registers_as_an_extension(facts):
     assert reg["prefs_enums"] == {"body_model": ["anny", "smplx"], "device": ["cpu", "cuda"],
                                   "quality": ["balanced", "best", "fast"]}
     assert reg["scene_props"] == {"data_root": "", "recording": "", "frames": "0", "method": "ours"}
-    assert reg["method_enum"] == ["ours", "prox-d", "smplify-d"]
+    from core.fit.config import METHODS
+
+    assert sorted(reg["method_enum"]) == sorted(METHODS)  # the engine's one list of methods
     assert all(reg["operators"].values()), reg["operators"]
 
 

@@ -70,8 +70,13 @@ def test_tree_holds_the_operators_with_their_labels(picture):
     shown = {o["text"] or o["label"] for o in ops}
     assert {"Fit Body", "Fit Sequence", "Compare Methods", "Compute Regions", "Render Figure", "Export Result",
             "Import Scene", "Import Frame"} <= shown
-    browse = [o for o in ops if o["props_set"]]
-    assert [(o["idname"], o["props_set"]) for o in browse] == [("fz.import_scene", {"use_file_browser": True})]
+    browse = {o["idname"]: o["props_set"] for o in ops if o["props_set"]}
+    assert browse.pop("fz.import_scene") == {"use_file_browser": True}
+    # the panel's settings handed to the operators (Render Figure's size, Export's formats)
+    assert browse.pop("fz.render_figure") == {"cell_width": 320, "samples": 16, "regions": False}
+    assert browse.pop("fz.export_result") == {"use_fbx": True, "use_gltf": False, "use_abc": True, "use_pkl": True,
+                                              "use_npz": True}
+    assert browse == {}
 
 
 @pytest.mark.blender

@@ -47,9 +47,9 @@ def main(argv=None) -> int:
 
     os.environ.setdefault("BLENDER_USER_RESOURCES", str(work / "blender_user"))  # not ~/.config/blender
     os.environ.setdefault("FZ_CACHE_DIR", str(Path.home() / ".cache" / "fz_fit"))  # the engine's usual cache
-    import batch_fit
-
     import bpy
+
+    import batch_fit
 
     repo = batch_fit.enable_extension(work)
     try:
