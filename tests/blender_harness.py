@@ -336,7 +336,7 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
 
     call = call_operator
 
-    def settings(root=str(data_root), rec=REC, frames="0", method="ours"):
+    def settings(root=str(data_root), rec=REC, frames="0", method="fz-tsv"):
         p = scene.fz_fit
         p.data_root, p.recording, p.frames, p.method = root, rec, frames, method
 
@@ -594,6 +594,9 @@ def _child(data_root: Path, work: Path, out: Path) -> None:  # noqa: C901 - one 
         @step("import_scene_file")
         def _():
             settings(root="", rec="")
+            # the dataset's import above is reused by a second import: remove it to import afresh
+            earlier = [o for o in scene.objects if o.get("fz_kind") in ("scene", "camera") and o.get("fz_scene") == SCENE]
+            bpy.data.batch_remove(earlier + [o.data for o in earlier])
             before = counts()
             res_guess = call(bpy.ops.fz.import_scene, filepath=str(data_root / "scenes" / f"{SCENE}.ply"))
             mid = counts()
@@ -821,7 +824,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
 
     call = call_operator
 
-    def settings(root=str(data_root), rec=REC_F, frames="0:2", method="ours", overrides=None, results=""):
+    def settings(root=str(data_root), rec=REC_F, frames="0:2", method="fz-tsv", overrides=None, results=""):
         p = scene.fz_fit
         p.data_root, p.recording, p.frames, p.method = root, rec, frames, method
         p.overrides = "; ".join(FAST_OVERRIDES if overrides is None else overrides)
@@ -885,14 +888,13 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             key_frames = sorted({round(k.co[0], 3) for fc in fcurves for k in fc.keyframe_points})
             rig = rig_of_body(body)
             bone_err, skin_err = [], []
+            off = np.asarray(rig_obj["fz_offset"], np.float64)  # side by side: moved along
             for t, f in enumerate(body["fz_frame_numbers"]):
                 scene.frame_set(int(f))
-                posed = np.array([np.array(rig_obj.matrix_world) @ np.array(rig_obj.pose.bones[n].matrix)
+                heads = np.array([(np.array(rig_obj.matrix_world) @ np.array(rig_obj.pose.bones[n].matrix))[:3, 3]
                                   for n in rig.bone_names])
-                off = np.eye(4)
-                off[:3, 3] = np.array(rig_obj.matrix_world)[:3, 3]
-                bone_err.append(float(np.abs(posed - off[None] @ rig.posed[t]).max()))
-                skin_err.append(float(np.abs(world_vertices(body) - (rig.skin(t) + off[:3, 3])).max()))
+                bone_err.append(float(np.abs(heads - (rig.posed[t, :, :3, 3] + off)).max()))
+                skin_err.append(float(np.abs(world_vertices(body) - (rig.skin(t) + off)).max()))
             mods = [(m.type, m.object.name if getattr(m, "object", None) else None) for m in body.modifiers]
             return {
                 "name": body.name, "rig": rig_obj.name if rig_obj else None, "rig_type": rig_obj.type if rig_obj else None,
@@ -903,7 +905,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
                 "rig_vertices": int(len(rig.rest_vertices)), "modifiers": mods,
                 "parent_is_rig": body.parent == rig_obj, "rig_matrix_identity_rotation":
                     bool(np.allclose(np.array(rig_obj.matrix_world)[:3, :3], np.eye(3))) if rig_obj else False,
-                "rig_location": list(rig_obj.location) if rig_obj else None,
+                "rig_location": list(rig_obj["fz_offset"]) if rig_obj else None,
                 "fcurves": len(fcurves), "key_counts": key_counts, "key_frames": key_frames,
                 "quaternion_fcurves": sum(fc.data_path.endswith("rotation_quaternion") for fc in fcurves),
                 "location_fcurves": sum(fc.data_path.endswith(".location") for fc in fcurves),
@@ -995,7 +997,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             t0 = time.monotonic()
             res = call(bpy.ops.fz.fit_sequence)
             seconds = time.monotonic() - t0
-            body = bpy.data.objects.get(f"ours {REC_F}")
+            body = bpy.data.objects.get(f"fz-tsv {REC_F}")
             f = body_facts(body)
             # the panel follows the active object: body, its rig, then something else
             recorder = panel_recorder()
@@ -1024,7 +1026,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             res = call(bpy.ops.fz.fit_body)
             body = bpy.context.view_layer.objects.active
             f = body_facts(body) if body is not None and body.get("fz_kind") == "body" else None
-            ply = writer.fit_paths(work / "results" / "ours", REC_F, FR[1])["mesh"]
+            ply = writer.fit_paths(work / "results" / "fz-tsv", REC_F, FR[1])["mesh"]
             ply_err = None
             if ply.is_file() and body is not None:
                 verts, _ = writer.read_fit_mesh(ply)
@@ -1032,7 +1034,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
                 ply_err = float(np.abs(world_vertices(body) - verts).max())
             settings()
             return {"call": res, "before": before, "after": counts(), "body": f, "ply": str(ply),
-                    "ply_written": ply.is_file(), "run_json": (work / "results" / "ours" / "run.json").is_file(),
+                    "ply_written": ply.is_file(), "run_json": (work / "results" / "fz-tsv" / "run.json").is_file(),
                     "ply_error": ply_err}
 
         @step("threaded")
@@ -1087,7 +1089,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
         def _():
             settings()
             scene.frame_set(1)
-            body = bpy.data.objects.get(f"ours {REC_F}")
+            body = bpy.data.objects.get(f"fz-tsv {REC_F}")
             rb.select_only(bpy.context, [body], active=body)
             before = counts()
             res = call(bpy.ops.fz.compute_regions)
@@ -1098,7 +1100,9 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
                 data_root=str(data_root), recording=REC_F, frame=FR[0], overrides=tuple(FAST_OVERRIDES),
                 params=rb.body_params(body, 0)))).run_sync()
             first = {"names": sorted(o.name for o in objs.values()),
-                     "points": {"free_zone": len(fz.data.vertices), "shadow_volume": len(sv.data.vertices)},
+                     "points": {"free_zone": fz["fz_points"], "shadow_volume": sv["fz_points"]},
+                     "shown": {"free_zone": len(fz.data.vertices), "shadow_volume": len(sv.data.vertices)},
+                     "points_limit": scene.fz_fit.region_points,
                      "materials": [fz.data.materials[0].name, sv.data.materials[0].name],
                      "colors": [list(fz.data.materials[0].diffuse_color)[:3],
                                 list(sv.data.materials[0].diffuse_color)[:3]],
@@ -1143,30 +1147,31 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
         @step("compare_side_by_side")
         def _():
             """The side-by-side option, on the batch of the compare above (no refit)."""
-            batch = captured.get(tuple(tasks.THREE_METHODS))
+            batch = captured.get(tuple(import_module(f"{MODULE}.core.fit.config").COMPARED))
             real = tasks.fit_work
             tasks.fit_work = lambda req: (lambda progress, should_stop: batch)
-            colls = set(bpy.data.collections)
+            n_colls = len(bpy.data.collections)
             try:
                 scene.fz_fit.compare_offset = 1.0
                 res = call(bpy.ops.fz.compare_methods)
             finally:
                 tasks.fit_work = real
                 scene.fz_fit.compare_offset = 0.0
-            coll = next((c for c in bpy.data.collections if c not in colls), None)
-            rigs = {o.get("fz_method"): list(o.location) for o in coll.objects if o.get("fz_kind") == "rig"} if coll else {}
+            coll = scene.collection.children.get(f"FZ compare {REC_F} frame 1")  # the same frame: replaced in place
+            rigs = {o.get("fz_method"): list(o["fz_offset"]) for o in coll.objects if o.get("fz_kind") == "rig"} if coll else {}
             new_name = coll.name if coll else None
             c2w = ds.cam2world(ds.scene_name(REC_F))
             x = np.array([c2w[0, 0], c2w[1, 0], 0.0])
             x /= np.linalg.norm(x)
             body = next(o for o in coll.objects if o.get("fz_kind") == "body" and o.get("fz_method") == "prox-d")
             return {"call": res, "rig_locations": rigs, "camera_x": x.tolist(), "prox_d": body_facts(body),
-                    "collection": new_name}
+                    "collection": new_name, "new_collections": len(bpy.data.collections) - n_colls,
+                    "bodies_in_collection": sum(o.get("fz_kind") == "body" for o in coll.objects)}
 
         @step("build_failures")
         def _():
             """Failures while building a fitted body, on cached fits: nothing may be left behind."""
-            batch = captured.get(("ours",))
+            batch = captured.get(("fz-tsv",))
             real = tasks.fit_work
             tasks.fit_work = lambda req: (lambda progress, should_stop: batch)
             try:
@@ -1184,7 +1189,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             settings()
             scene.frame_set(1)
             compare_coll = scene.collection.children.get(f"FZ compare {REC_F} frame 1")
-            body = next(o for o in compare_coll.objects if o.get("fz_kind") == "body" and o.get("fz_method") == "ours")
+            body = next(o for o in compare_coll.objects if o.get("fz_kind") == "body" and o.get("fz_method") == "fz-tsv")
             rb.select_only(bpy.context, [body], active=body)
             path = work / "figure.png"
             before = counts()
@@ -1202,7 +1207,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
                                    "not_white": float((np.abs(c - 255.0).max(axis=2) > 8).mean())}
                 colour = img[info["boxes"]["colour"][1]:info["boxes"]["colour"][3],
                              info["boxes"]["colour"][0]:info["boxes"]["colour"][2]]
-                for m in ("ours", "prox-d", "smplify-d"):
+                for m in ("fz-tsv", "prox-d", "smplify-d"):
                     b = info["boxes"].get(f"{m} camera")
                     if b:
                         cells[f"{m} camera"]["differs_from_colour"] = float(
@@ -1217,16 +1222,16 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
 
         @step("export")
         def _():
-            body = bpy.data.objects.get(f"ours {REC_F}")
+            body = bpy.data.objects.get(f"fz-tsv {REC_F}")
             rb.select_only(bpy.context, [body], active=body)
             folder = work / "export"
             sel_before = sorted(o.name for o in bpy.context.selected_objects)
             range_before = [scene.frame_start, scene.frame_end, scene.frame_current]
             res = call(bpy.ops.fz.export_result, directory=str(folder))
-            base = folder / f"ours_{REC_F}"
+            base = folder / f"fz-tsv_{REC_F}" / f"fz-tsv_{REC_F}"  # a folder per body
             files = {ext: (base.with_suffix(ext)).is_file() for ext in (".fbx", ".abc", ".npz")}
             sizes = {ext: base.with_suffix(ext).stat().st_size for ext in files if files[ext]}
-            pkls = [writer.fit_paths(folder / "ours", REC_F, fr)["pkl"] for fr in FR]
+            pkls = [writer.fit_paths(base.parent / "fz-tsv", REC_F, fr)["pkl"] for fr in FR]
             npz = dict(np.load(base.with_suffix(".npz"))) if files[".npz"] else {}
             pkl0 = writer.read_fit(pkls[0]) if pkls[0].is_file() else {}
             stored = rb.body_params(body)
@@ -1241,8 +1246,8 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             errs = {}
             for kind in ("fbx", "abc"):
                 before_objs = set(bpy.data.objects)
-                if kind == "fbx":
-                    bpy.ops.import_scene.fbx(filepath=str(base.with_suffix(".fbx")), anim_offset=0.0)
+                if kind == "fbx":  # Blender's default import options
+                    bpy.ops.import_scene.fbx(filepath=str(base.with_suffix(".fbx")))
                 else:
                     bpy.ops.wm.alembic_import(filepath=str(base.with_suffix(".abc")), as_background_job=False)
                 new = [o for o in bpy.data.objects if o not in before_objs]

@@ -64,14 +64,14 @@ def call(op, **kwargs) -> dict:
 
 def set_scene(scene, settings: dict) -> None:
     p = scene.fz_fit
-    p.data_root, p.recording, p.frames, p.method = settings["data_root"], settings["recording"], "0", "ours"
+    p.data_root, p.recording, p.frames, p.method = settings["data_root"], settings["recording"], "0", "fz-tsv"
     p.overrides = "; ".join(settings["overrides"])
     p.results_root = settings.get("results_root", "")
     scene.frame_set(1)
 
 
 def body_facts(bpy, settings: dict) -> dict:
-    name = f"ours {settings['recording']}"
+    name = f"fz-tsv {settings['recording']}"
     body = bpy.data.objects.get(name)
     rig = body.parent if body is not None else None
     return {"name": name, "exists": body is not None, "type": body.type if body else None,

@@ -50,8 +50,10 @@ def test_registers_as_an_extension(facts):
     assert reg["prefs"] == {"body_model": "anny", "smplx_model_dir": "", "quality": "balanced"}
     assert reg["prefs_enums"] == {"body_model": ["anny", "smplx"],
                                   "quality": ["balanced", "best", "fast"]}
-    assert reg["scene_props"] == {"data_root": "", "recording": "", "frames": "0", "method": "ours"}
-    assert reg["method_enum"] == ["ours", "prox-d", "smplify-d"]
+    assert reg["scene_props"] == {"data_root": "", "recording": "", "frames": "0", "method": "fz-tsv"}
+    from core.fit.config import METHODS
+
+    assert sorted(reg["method_enum"]) == sorted(METHODS)  # the engine's one list of methods
     assert all(reg["operators"].values()), reg["operators"]
 
 
@@ -128,7 +130,7 @@ def test_import_scene_from_a_ply_file(facts):
     assert s["guess"] == {"result": ["FINISHED"], "error": None}
     assert s["explicit"] == {"result": ["FINISHED"], "error": None}
     assert s["mid"]["cameras"] - s["before"]["cameras"] == 1  # cam2world found next to the ply
-    assert s["after"]["cameras"] - s["mid"]["cameras"] == 1
+    assert s["after"]["cameras"] == s["mid"]["cameras"]  # the same scene again: its room and camera reused
     assert s["mid"]["images"] == s["before"]["images"]  # no recording: no background
 
 

@@ -111,12 +111,12 @@ def test_fit_sequence_builds_an_animated_rigged_body(facts, fixture):
     assert s["call"] == {"result": ["FINISHED"], "error": None}
     b = s["body"]
     rec = fixture["recording"]
-    assert b["name"] == f"ours {rec}" and b["rig"] == f"ours {rec} rig" and b["rig_type"] == "ARMATURE"
-    assert b["collections"] == [f"FZ ours {rec}"] and b["rig_collections"] == [f"FZ ours {rec}"]
+    assert b["name"] == f"fz-tsv {rec}" and b["rig"] == f"fz-tsv {rec} rig" and b["rig_type"] == "ARMATURE"
+    assert b["collections"] == [f"FZ fz-tsv {rec}"] and b["rig_collections"] == [f"FZ fz-tsv {rec}"]
     assert b["parent_is_rig"] and b["modifiers"] == [["ARMATURE", b["rig"]]]
     assert b["bones"] == b["rig_bones"] == b["vertex_groups"] > 20
     assert b["vertices"] == b["rig_vertices"]
-    assert b["materials"] == ["FZ ours"]
+    assert b["materials"] == ["FZ fz-tsv"]
     assert _added(s) == {"objects": 2, "meshes": 1, "armatures": 1, "actions": 1, "materials": 1,
                          "collections": 1, "node_groups": 0, "cameras": 0, "lights": 0, "worlds": 0}
 
@@ -132,7 +132,7 @@ def test_keyframes_written_per_bone_for_every_fitted_frame(facts):
 
 def test_armature_reproduces_the_rig(facts):
     b = facts["fit_sequence"]["body"]
-    assert b["bone_error"] < 1e-4  # every bone's armature-space matrix = rig.posed[t, j]
+    assert b["bone_error"] < 1e-4  # every bone's head in the world = the rig's joint at frame t
     assert b["skin_error"] < 1e-3  # Blender's armature-deformed mesh = rig.skin(t), metres
 
 
@@ -156,7 +156,7 @@ def test_panel_follows_the_active_body(facts):
     s = facts["fit_sequence"]
     assert s["panel_polls"] == {"body": True, "rig": True, "room": False}
     labels = s["panel_labels"]
-    for needed in ("NC", "VNC", "PM", "Time", "mean", "this frame"):
+    for needed in ("NC ↑", "VNC ↑", "PM ↓", "Time ↓", "mean", "this frame"):
         assert needed in labels
     assert any(lbl.endswith(" mm") for lbl in labels) and any(lbl.endswith(" s") for lbl in labels)
     assert all(s["panel_operators"].values()) and s["panel_bad_props"] == []
@@ -196,13 +196,15 @@ def test_compute_regions_builds_two_point_objects(facts, fixture):
     r = facts["regions"]
     rec, f0 = fixture["recording"], fixture["frames"][0]
     assert r["call"] == {"result": ["FINISHED"], "error": None}
-    assert r["names"] == sorted([f"{rec} {f0} free zone", f"{rec} {f0} TSV"])
+    assert r["names"] == sorted([f"{rec} f1 free zone", f"{rec} f1 TSV"])  # n: the Blender frame of {f0}
     assert r["points"]["free_zone"] > 50 and r["points"]["shadow_volume"] > 50
-    assert r["points"] == r["engine_points"]  # the engine's points, one vertex each
-    assert sorted(r["evaluated_points"]) == sorted(r["points"].values())  # shown and rendered as points
+    assert r["points"] == r["engine_points"]  # the engine's points counted on the objects ...
+    for k in ("free_zone", "shadow_volume"):  # ... and a sparse display of them, one vertex each
+        assert r["shown"][k] == min(r["points"][k], r["points_limit"])
+    assert sorted(r["evaluated_points"]) == sorted(r["shown"].values())  # shown and rendered as points
     assert r["materials"] == ["FZ free zone", "FZ shadow volume"] and r["colors"][0] != r["colors"][1]
     assert r["collection"] == [f"FZ regions {rec}"]
-    assert r["centre_source"] == f"fit ours {rec}"  # around the selected fit
+    assert r["centre_source"] == f"fit fz-tsv {rec}"  # around the selected fit
     assert _added({"before": r["before"], "after": r["mid"]})["objects"] == 2
 
 
@@ -224,7 +226,7 @@ def test_compare_methods_overlays_three_bodies(facts, fixture):
     c = facts["compare"]
     assert c["call"] == {"result": ["FINISHED"], "error": None}
     assert c["collection"] == f"FZ compare {fixture['recording']} frame 1"
-    assert sorted(c["bodies"]) == ["ours", "prox-d", "smplify-d"]
+    assert sorted(c["bodies"]) == ["fz-tsv", "prox-d", "smplify-d"]
     colors = [tuple(np.round(b["material_color"], 3)) for b in c["bodies"].values()]
     assert len(set(colors)) == 3
     for m, b in c["bodies"].items():
@@ -238,9 +240,10 @@ def test_compare_side_by_side(facts):
     assert s["call"] == {"result": ["FINISHED"], "error": None}
     x = np.asarray(s["camera_x"])
     locs = s["rig_locations"]
-    assert np.allclose(locs["ours"], 0.0)
+    assert np.allclose(locs["fz-tsv"], 0.0)
     assert np.allclose(locs["prox-d"], 1.0 * x, atol=1e-6) and np.allclose(locs["smplify-d"], 2.0 * x, atol=1e-6)
     assert s["prox_d"]["skin_error"] < 1e-3  # still the rig, moved along
+    assert s["new_collections"] == 0 and s["bodies_in_collection"] == 3  # the same frame again: replaced in place
 
 
 # -- figure ------------------------------------------------------------------------------------------------------
@@ -249,9 +252,9 @@ def test_render_figure_png(facts):
     assert g["call"] == {"result": ["FINISHED"], "error": None}
     assert g["png"] is not None and g["png"]["variance"] > 0
     cells = g["cells"]
-    assert set(cells) == {"colour", "legend", *(f"{m} {v}" for m in ("ours", "prox-d", "smplify-d")
+    assert set(cells) == {"colour", "legend", *(f"{m} {v}" for m in ("fz-tsv", "prox-d", "smplify-d")
                                                  for v in ("camera", "side"))}
-    for m in ("ours", "prox-d", "smplify-d"):
+    for m in ("fz-tsv", "prox-d", "smplify-d"):
         cam, side = cells[f"{m} camera"], cells[f"{m} side"]
         assert cam["size"] == [160, 90] and side["size"] == [160, 90]
         assert cam["differs_from_colour"] > 0.002  # the body is drawn over the colour image
@@ -283,7 +286,7 @@ def test_export_result_files(facts):
 def test_fbx_and_alembic_round_trip(facts):
     rt = facts["export"]["roundtrip"]
     assert rt["fbx"]["objects"] == ["ARMATURE", "MESH"]
-    assert max(rt["fbx"]["errors"]) < 1e-3  # FBX re-imported (offset 0) shows the same mesh at every frame
+    assert max(rt["fbx"]["errors"]) < 1e-3  # FBX re-imported (Blender's defaults) shows the same mesh at every frame
     assert "MESH" in rt["abc"]["objects"] and max(rt["abc"]["errors"]) < 1e-3
 
 
@@ -319,8 +322,8 @@ def _fast_set():
 
 @pytest.fixture(scope="module")
 def batch_runs(fixture, tmp_path_factory):
-    out = tmp_path_factory.mktemp("batch") / "ours"
-    common = ["--data", fixture["root"], "--recording", fixture["recording"], "--method", "ours", "--out", str(out),
+    out = tmp_path_factory.mktemp("batch") / "fz-tsv"
+    common = ["--data", fixture["root"], "--recording", fixture["recording"], "--method", "fz-tsv", "--out", str(out),
               *_fast_set()]
     shard = H.run_batch([*common, "--shard", "1/2", "--figure", "--samples", "2"], out.parent, timeout=300)
     shard["results_after"] = sorted(p.name for p in (out / fixture["recording"] / "results").glob("*")) \
@@ -335,7 +338,7 @@ def test_batch_fit_shard_writes_results_blend_and_figure(batch_runs, fixture):
     assert r["returncode"] == 0, r["stderr"]
     rec, (f0, f1) = fixture["recording"], fixture["frames"]
     assert r["results_after"] == [f1]  # shard 1/2: the second frame only
-    assert (out / "run.json").is_file() and json.loads((out / "run.json").read_text())["method"] == "ours"
+    assert (out / "run.json").is_file() and json.loads((out / "run.json").read_text())["method"] == "fz-tsv"
     assert (out / "blender" / f"{rec}_shard1of2.blend").stat().st_size > 10_000
     fig = out / "blender" / f"{rec}_shard1of2_figure.png"
     assert fig.is_file()
@@ -361,11 +364,11 @@ def test_batch_fit_resume_skips_finished_frames(batch_runs, fixture):
 
 
 def test_batch_fit_bad_recording_exits_non_zero(fixture, tmp_path):
-    r = H.run_batch(["--data", fixture["root"], "--recording", "NoSuch_00001_01", "--method", "ours",
-                     "--out", str(tmp_path / "ours")], tmp_path, timeout=120)
+    r = H.run_batch(["--data", fixture["root"], "--recording", "NoSuch_00001_01", "--method", "fz-tsv",
+                     "--out", str(tmp_path / "fz-tsv")], tmp_path, timeout=120)
     assert r["returncode"] == 1
     assert "batch_fit.py: error:" in r["stderr"] and "NoSuch_00001_01: recording not found" in r["stderr"]
-    assert not (tmp_path / "ours" / "blender").exists()
+    assert not (tmp_path / "fz-tsv" / "blender").exists()
 
 
 @needs_bpy
@@ -467,7 +470,7 @@ def test_overrides_for_several_methods():
     assert tasks.parse_overrides("a=1; b=[1, 2]\nc=x") == ["a=1", "b=[1, 2]", "c=x"]
     cfg, skipped = tasks.method_config("prox-d", overrides=["freezone.dim=24", "optim.max_iter=3"])
     assert skipped == ["freezone.dim"] and cfg["optim"]["max_iter"] == 3
-    cfg, skipped = tasks.method_config("ours", "fast", ["freezone.dim=24"])
+    cfg, skipped = tasks.method_config("fz-tsv", "fast", ["freezone.dim=24"])
     assert skipped == [] and cfg["freezone"]["dim"] == 24 and cfg["optim"]["max_outer"] == 1
     with pytest.raises(Exception, match="optim.bogus"):
-        tasks.method_config("ours", overrides=["optim.bogus.x=1"])
+        tasks.method_config("fz-tsv", overrides=["optim.bogus.x=1"])

@@ -86,12 +86,12 @@ def test_fit_body_runs_in_the_external_engine(run):
     assert b["exists"] and b["in_scene"] and b["type"] == "MESH" and b["rig_type"] == "ARMATURE"
     assert b["frames"] == [run["fixture"]["frames"][0]]
     # the child wrote PROX-layout results, and its run.json names the child's interpreter
-    out = run["work"] / "results" / "ours"
+    out = run["work"] / "results" / "fz-tsv"
     rec, frame = run["fixture"]["recording"], run["fixture"]["frames"][0]
     assert (out / rec / "results" / frame / "000.pkl").is_file()
     assert (out / rec / "metrics" / f"{frame}.json").is_file()
     info = json.loads((out / "run.json").read_text())
-    assert info["method"] == "ours" and rec in info["recordings"]
+    assert info["method"] == "fz-tsv" and rec in info["recordings"]
     assert "optim.max_iter=1" in info["overrides"]  # the scene's overrides reached the child
 
 
