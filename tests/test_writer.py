@@ -209,3 +209,20 @@ def test_is_done(tmp_path):
     assert is_done(tmp_path, REC, FRAME)
     fit_paths(tmp_path, REC, FRAME)["mesh"].unlink()
     assert not is_done(tmp_path, REC, FRAME)
+
+
+def test_atomic_writes_are_readable_like_ordinary_files(tmp_path):
+    """Results get 0666 less the umask (0644 with the usual 022), not a temp file's 0600."""
+    import os
+    import stat
+
+    from core.data.atomic import atomic_write_text
+
+    if os.name != "posix":
+        pytest.skip("file modes are POSIX")
+    old = os.umask(0o022)
+    try:
+        p = atomic_write_text(tmp_path / "a.json", "{}")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(p.stat().st_mode) == 0o644

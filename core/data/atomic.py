@@ -2,7 +2,9 @@
 partial file, even if the process dies while writing.
 
 Each write goes to a temporary file in the target's folder (same file system), is flushed
-and fsync'ed, then renamed over the target with ``os.replace``.
+and fsync'ed, then renamed over the target with ``os.replace``. The file gets the permissions
+an ordinary ``open()`` would give it (0666 less the umask, e.g. 0644), not the 0600 of a
+temporary file, so results folders stay readable by the group like Blender's own files.
 """
 from __future__ import annotations
 
@@ -10,6 +12,18 @@ import json
 import os
 import tempfile
 from pathlib import Path
+
+
+def _file_mode() -> int:
+    """0666 less the process's umask (read without changing it for other threads: a thread-safe
+    read of the umask needs /proc; else the common 022 is assumed)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0o644
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -41,6 +55,8 @@ def atomic_write_bytes(path, data: bytes) -> Path:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        if os.name == "posix":
+            os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
         try:
