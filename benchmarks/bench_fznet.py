@@ -26,8 +26,9 @@ def _frame(data_dir):
     from core.data.prox import ProxDataset
 
     if data_dir is None:
-        from core.synth.generate import PRESETS, generate
         import dataclasses
+
+        from core.synth.generate import PRESETS, generate
 
         data_dir = Path(tempfile.mkdtemp(prefix="bench_fznet_"))
         cfg = dataclasses.replace(PRESETS["demo"], seed=4242, scene_types=("sofa",), recordings_per_type=1,

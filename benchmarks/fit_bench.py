@@ -25,7 +25,6 @@ with another busy process easily doubles them).
 """
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import sys
@@ -182,8 +181,8 @@ def free_zone_timings(ds, rec, model, dims, progress=print) -> dict:
     """Seconds of the geometric free zone and of FZNet at each grid size, on ``rec``'s first frame."""
     import torch
 
-    from core.freezone.geometric import GeometricFreeZone
     from core.fit.scene_prep import prepare_scene
+    from core.freezone.geometric import GeometricFreeZone
 
     prep = prepare_scene(ds.load_scene(ds.scene_name(rec)), calibration=ds.calibration())
     name = ds.frames(rec)[0]

@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import traceback
 
-import bpy
-
 from .datasets import abspath, open_dataset, open_dataset_quiet, output_path  # noqa: F401 - the operators use them from here
 from .properties import scene_props
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-SCENE_ATTR = "fz_fit"  # bpy.types.Scene.<SCENE_ATTR>
-
 from ..core.fit.config import METHODS  # the engine's list (stdlib only: cheap to import here)
+
+SCENE_ATTR = "fz_fit"  # bpy.types.Scene.<SCENE_ATTR>
 
 # Labels of the methods the engine fits, for the interface; the ids are ``fz fit --method``'s.
 METHOD_LABELS = {

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 # The preferences' quality presets, as config overrides applied before the user's own.
 QUALITY_OVERRIDES = {
     "fast": ("optim.max_outer=1", "optim.max_iter=5", "warm_start.max_outer=1", "init.yaw_sweep_deg=90.0"),
@@ -231,8 +230,8 @@ def _external_outcomes(req: FitRequest, ds, rec: str, names: list, method: str, 
     outcomes like ``fit_recording``'s (``result`` None: the fits are read back from ``out``)."""
     from types import SimpleNamespace as NS
 
-    from . import external
     from ..core import paths
+    from . import external
 
     overrides = [*QUALITY_OVERRIDES.get(req.quality, ()), *parse_overrides(req.overrides)]
     run = external.ExternalRun(python=req.external_python, data_root=str(ds.root), recording=rec, names=list(names),
@@ -411,9 +410,9 @@ def regions_work(req: RegionsRequest):
         import torch
 
         from ..core.errors import FitError, FZError
-        from ..core.freezone.from_config import make_provider
         from ..core.fit.scene_prep import prepare_scene
         from ..core.fit.shadow_volume import truncated_shadow_volume
+        from ..core.freezone.from_config import make_provider
 
         ds = _dataset(req.data_root)
         ds.recording_dir(req.recording)

@@ -23,7 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from core.body.smplx_joints import (
-    KEYPOINT_VERTICES, NUM_FACES, NUM_JOINTS, NUM_VERTICES, SKELETON_NAMES, SMPLX_PARENTS,
+    KEYPOINT_VERTICES,
+    NUM_FACES,
+    NUM_JOINTS,
+    NUM_VERTICES,
+    SKELETON_NAMES,
+    SMPLX_PARENTS,
 )
 
 RING = 8  # vertices per tube ring

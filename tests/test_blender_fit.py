@@ -194,9 +194,9 @@ def test_worker_thread_progress_and_cancel(facts):
 # -- regions ----------------------------------------------------------------------------------------------
 def test_compute_regions_builds_two_point_objects(facts, fixture):
     r = facts["regions"]
-    rec, f0 = fixture["recording"], fixture["frames"][0]
+    rec = fixture["recording"]
     assert r["call"] == {"result": ["FINISHED"], "error": None}
-    assert r["names"] == sorted([f"{rec} f1 free zone", f"{rec} f1 TSV"])  # n: the Blender frame of {f0}
+    assert r["names"] == sorted([f"{rec} f1 free zone", f"{rec} f1 TSV"])  # f1: Blender frame 1, the first frame
     assert r["points"]["free_zone"] > 50 and r["points"]["shadow_volume"] > 50
     assert r["points"] == r["engine_points"]  # the engine's points counted on the objects ...
     for k in ("free_zone", "shadow_volume"):  # ... and a sparse display of them, one vertex each
@@ -336,7 +336,7 @@ def batch_runs(fixture, tmp_path_factory):
 def test_batch_fit_shard_writes_results_blend_and_figure(batch_runs, fixture):
     r, out = batch_runs["shard"], batch_runs["out"]
     assert r["returncode"] == 0, r["stderr"]
-    rec, (f0, f1) = fixture["recording"], fixture["frames"]
+    rec, (_, f1) = fixture["recording"], fixture["frames"]
     assert r["results_after"] == [f1]  # shard 1/2: the second frame only
     assert (out / "run.json").is_file() and json.loads((out / "run.json").read_text())["method"] == "fz-tsv"
     assert (out / "blender" / f"{rec}_shard1of2.blend").stat().st_size > 10_000

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from core.synth import tiny_scenes as S
 from core.fit.config import load_config
 from core.fit.fitting import fit_frame, fit_frame_in_sequence
 from core.fit.scene_prep import prepare_scene
 from core.metrics import v2v
+from core.synth import tiny_scenes as S
 
 FAST = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.always_flip=false", "init.yaw_sweep_deg=90.0"]
 
@@ -58,13 +58,11 @@ def test_ours_recovers_a_known_body_behind_a_table(setup):
 
 def test_flip_test_on_a_side_view_keeps_the_better_orientation(setup):
     from core.fit import init as I
-    from core.fit.fitting import _compute_tsv
     from core.fit.energy import make_context
+    from core.fit.fitting import _compute_tsv
 
     m, scene, cam, prep, _, _ = setup
     side = S.standing_params(m, orient=(1.2092, 1.2092, 1.2092))  # canonical -> world, facing +x
-    with torch.no_grad():
-        out = m(**side)
     frame, gt = S.render_frame(m, side, scene, cam, stride=6)
     kp = frame.keypoints
     assert np.linalg.norm(kp[2, :2] - kp[5, :2]) < 25.0  # shoulders overlap in 2D

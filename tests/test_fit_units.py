@@ -1,18 +1,16 @@
 """Known-answer unit tests of the fitting engine's pieces: camera, config, terms, free zone,
 optimiser guard (no full fits here; see test_fit_frame.py)."""
-import math
 
 import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from core.errors import ParameterError
 from core.fit import terms as T
 from core.fit.camera import Camera
 from core.fit.config_schema import FreeZoneConfig
-from core.freezone.geometric import FreeZone, GeometricFreeZone, depth_map
 from core.fit.optimizer import run_stage
+from core.freezone.geometric import FreeZone, GeometricFreeZone, depth_map
 from core.geometry.nearest import NearestIndex, distance_field
 from core.geometry.sdf import compute_scene_sdf
 
@@ -40,10 +38,11 @@ def test_camera_projection_and_inverse():
 
 
 def test_camera_from_calibration_reads_colour_intrinsics():
-    from tests import prox_fixtures as F
-    from core.data.calibration import load_calibration
     import tempfile
     from pathlib import Path
+
+    from core.data.calibration import load_calibration
+    from tests import prox_fixtures as F
 
     with tempfile.TemporaryDirectory() as d:
         F.write_base(Path(d))
@@ -126,12 +125,10 @@ def test_contact_term_zero_on_contact_and_filters_normals():
 
 # -- free zone provider ----------------------------------------------------------------------------
 def test_geometric_free_zone_excludes_furniture_floor_and_seen_empty_space():
-    import trimesh
 
-    from core.data.types import Frame
+    from core.data.types import Frame, Scene
     from core.fit.scene_prep import prepare_scene
     from core.synth.tiny_scenes import box_mesh, default_camera
-    from core.data.types import Scene
 
     cam = default_camera()
     fv, ff = box_mesh([0, 0, -0.05], [6, 6, 0.1])

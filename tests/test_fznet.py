@@ -13,8 +13,14 @@ import torch
 
 from core.errors import FZError, InputFileError
 from core.freezone.dataset import DataConfig, FZNetData, build_cache
-from core.freezone.inference import (DEFAULT_THRESHOLD, FZNetPredictor, default_weights_path, load_fznet, save_fznet,
-                                     zone_field)
+from core.freezone.inference import (
+    DEFAULT_THRESHOLD,
+    FZNetPredictor,
+    default_weights_path,
+    load_fznet,
+    save_fznet,
+    zone_field,
+)
 from core.freezone.network import Decoder, FZNet, FZNetConfig, fz_loss
 
 TINY = dict(hidden=32, latent=32, blocks=3, dec_width=64, dec_layers=3, skip_at=1, scene_points=256, body_points=128)

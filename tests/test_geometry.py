@@ -15,8 +15,15 @@ from core.geometry.grid import DenseGrid, grid_points, trilinear
 from core.geometry.nearest import NearestIndex, distance_field, nearest_distance, nodes_within
 from core.geometry.procrustes import similarity_procrustes, similarity_procrustes_torch
 from core.geometry.raycast import RayCaster, room_box
-from core.geometry.sdf import (cached_scene_sdf, check_mesh, compute_scene_sdf, load_prox_sdf,
-                               save_prox_sdf, sdf_cache_path, signed_distance)
+from core.geometry.sdf import (
+    cached_scene_sdf,
+    check_mesh,
+    compute_scene_sdf,
+    load_prox_sdf,
+    save_prox_sdf,
+    sdf_cache_path,
+    signed_distance,
+)
 
 LO = np.array([-1.0, 0.5, 2.0])
 HI = np.array([1.0, 2.0, 3.5])

@@ -5,7 +5,6 @@ iterations (their numbers mean nothing; files, reasons, exit codes and equality 
 import json
 import os
 import pickle
-import shutil
 
 import cv2
 import numpy as np

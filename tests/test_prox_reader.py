@@ -9,8 +9,14 @@ import numpy as np
 import pytest
 
 from core.data import (
-    ProxDataset, depth_png_to_metres, depth_to_color_scan, iter_frames, load_calibration,
-    read_openpose_json, select_frames, unproject_depth_to_common,
+    ProxDataset,
+    depth_png_to_metres,
+    depth_to_color_scan,
+    iter_frames,
+    load_calibration,
+    read_openpose_json,
+    select_frames,
+    unproject_depth_to_common,
 )
 from core.data.depth import unproject_pixels_to_common
 from core.errors import FZError, InputFileError, ParameterError

@@ -90,11 +90,10 @@ def test_anny_rest_cache_gives_the_same_body(anny_model):
 
 def test_free_zone_provider_by_config():
     from core.errors import ParameterError
+    from core.fit.config import load_config
     from core.freezone.from_config import make_provider
     from core.freezone.geometric import GeometricFreeZone
     from core.freezone.provider import FZNetFreeZone
-
-    from core.fit.config import load_config
 
     cfg = load_config("fz-tsv", ["freezone.dim=32"]).freezone
     geo = make_provider(cfg)

@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from core.data import (
-    PROX_SHAPES, atomic_write_bytes, atomic_write_json, fit_paths, is_done, read_fit, read_fit_mesh,
+    PROX_SHAPES,
+    atomic_write_bytes,
+    atomic_write_json,
+    fit_paths,
+    is_done,
+    read_fit,
+    read_fit_mesh,
     write_fit,
 )
 from core.data import atomic as atomic_mod

@@ -48,7 +48,6 @@ def describe(model) -> dict:
 
 
 def run_models(args):
-    import numpy as np
     import torch
 
     from . import load_body_model

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import logging
 import sys
-from pathlib import Path
 
 log = logging.getLogger(__name__)
 

@@ -22,12 +22,12 @@ import torch
 
 from ..body.volume_points import internal_points
 from ..errors import FitError
+from ..freezone.from_config import make_provider
 from ..threads import torch_threads
 from . import init as fit_init
-from ..freezone.from_config import make_provider
-from .optimizer import run_stage
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
+from .optimizer import run_stage
 from .zone_schedule import PendingZone, ZoneSchedule
 
 
@@ -65,8 +65,8 @@ def _add(flags: list, flag: str) -> None:
 
 
 def _compute_tsv(ctx, frame, prep, cfg, rng):
-    from .shadow_volume import truncated_shadow_volume
     from ..geometry.nearest import NearestIndex
+    from .shadow_volume import truncated_shadow_volume
 
     tc = cfg.tsv
     if not tc.use or len(frame.scan_world) == 0:
