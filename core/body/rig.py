@@ -59,14 +59,9 @@ def build_rig(model, params_seq: list[dict]) -> BodyRig:
     if not params_seq:
         raise ValueError("build_rig: no frames")
     betas = torch.stack([p["betas"].reshape(-1) for p in params_seq]).mean(0, keepdim=True)
-    posed = []
-    first = None
-    for p in params_seq:
-        q = {k: v for k, v in p.items()}
-        q["betas"] = betas
-        sk = model.skeleton(**q)
-        first = first or sk
-        posed.append(sk["posed"][0].double().numpy())
+    skeletons = [model.skeleton(**{**p, "betas": betas}) for p in params_seq]
+    first = skeletons[0]
+    posed = [sk["posed"][0].double().numpy() for sk in skeletons]
     return BodyRig(
         bone_names=first["bone_names"], parents=first["parents"],
         rest=first["rest"][0].double().numpy(), posed=np.stack(posed),
