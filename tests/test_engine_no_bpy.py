@@ -4,6 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -13,6 +15,7 @@ def test_no_core_module_imports_bpy():
     assert offenders == []
 
 
+@pytest.mark.slow
 def test_core_imports_with_bpy_blocked():
     code = (
         "import sys, pkgutil, importlib; sys.modules['bpy'] = None\n"

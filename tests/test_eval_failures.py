@@ -107,6 +107,7 @@ def fake_results(tiny_set, tmp_path_factory, anny_model):
     return ds, rec, root
 
 
+@pytest.mark.slow
 def test_worst_frames_page_lists_frames_by_descending_jpe(fake_results):
     from PIL import Image
 
@@ -140,6 +141,7 @@ def test_worst_frames_page_lists_frames_by_descending_jpe(fake_results):
     assert (fails["fz-tsv"]["failed"], fails["fz-tsv"]["implausible"]) == ("1", "1")
 
 
+@pytest.mark.slow
 def test_worst_frames_rerun_leaves_no_stale_image(fake_results, tmp_path):
     from core.evaluation.collect import collect
     from core.evaluation.worst_frames import write_worst_frames

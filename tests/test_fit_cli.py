@@ -21,6 +21,7 @@ def _fit(dataset, out, *extra, rec=F.REC_GOOD, method="smplify-d"):
     return main(["fit", "--data", str(dataset), "--recording", rec, "--method", method, "--out", str(out), *FAST, *extra])
 
 
+@pytest.mark.slow
 def test_fit_writes_prox_layout_flags_and_run_json(dataset, tmp_path, capsys):
     out = tmp_path / "smplify-d"
     assert _fit(dataset, out) == 0
@@ -49,6 +50,7 @@ def test_fit_writes_prox_layout_flags_and_run_json(dataset, tmp_path, capsys):
     assert _fit(dataset, out, "--resume", method="prox-d") == 1
 
 
+@pytest.mark.slow
 def test_bad_frames_are_reported_and_the_batch_goes_on(dataset, tmp_path, capsys):
     out = tmp_path / "ours"
     frames = ",".join(F.frame_name(i) for i in (1, 2, 8))  # good, missing depth, no keypoint file

@@ -10,6 +10,9 @@ from core.fit.scene_prep import prepare_scene
 from core.metrics import v2v
 from core.synth import tiny_scenes as S
 
+# Every test here fits a body: the edit-test loop (make test-fast) leaves them to make test.
+pytestmark = pytest.mark.slow
+
 FAST = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.always_flip=false", "init.yaw_sweep_deg=90.0"]
 
 

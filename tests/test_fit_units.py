@@ -241,6 +241,7 @@ def test_zone_schedule_reuses_builds_ahead_and_hands_on_to_the_next_frame():
     assert handed is not None and handed.frame is nxt
     t2 = {"stages": {}}
     zs2 = ZoneSchedule(prov, FreeZoneConfig(reuse_within=0.03, prefetch=True), nxt, None, t2, handed=handed)
+    handed.wait()  # its build runs in the worker thread: count the calls once it has run
     n_calls = len(prov.calls)
     zs2.start_first(np.array([0.5, 0, 0]), verts.clone())
     assert zs2.pending is handed and len(prov.calls) == n_calls

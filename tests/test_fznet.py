@@ -63,6 +63,7 @@ def test_decoder_factorisation_equals_concatenation(pe):
     assert out.shape == (2, 40, 2) and out.abs().max() < 1
 
 
+@pytest.mark.slow
 def test_cache_targets_are_true_distances(tiny_data):
     d = tiny_data
     assert len(d) == 2 and d.scene_pts.shape[1:] == (1024, 3)
@@ -81,6 +82,7 @@ def test_cache_targets_are_true_distances(tiny_data):
     assert np.linalg.norm(s, axis=1).max() < 1.2      # the 1 m scene ball (+ jitter)
 
 
+@pytest.mark.slow
 def test_tiny_training_loss_falls(tiny_data):
     torch.manual_seed(0)
     threads = torch.get_num_threads()
@@ -167,6 +169,7 @@ def test_shipped_weights_load():
     assert path.stat().st_size < 8e6
 
 
+@pytest.mark.slow
 def test_shipped_weights_free_zone_contains_the_body(held_out_frame, shipped_zone):
     """Coverage = share of the true body's vertices that have a free-zone point within
     DEFAULT_THRESHOLD (3.2 cm) -- the same threshold that defines the zone around the body.
@@ -202,6 +205,7 @@ def test_shipped_weights_free_zone_contains_the_body(held_out_frame, shipped_zon
     assert iou > 0.1, iou
 
 
+@pytest.mark.slow
 def test_provider_returns_fit_freezone(held_out_frame, shipped_zone):
     from core.freezone.geometric import FreeZone
     from core.geometry.nearest import distance_field

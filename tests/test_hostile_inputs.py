@@ -91,6 +91,7 @@ def _plant(pkl, marker) -> None:
 
 
 # -- one bad frame fails alone ---------------------------------------------------------------
+@pytest.mark.slow
 def test_hostile_frames_fail_alone_and_the_others_are_fitted(base, tmp_path, monkeypatch, capsys):
     import core.data.prox as prox
 
@@ -117,18 +118,19 @@ def test_hostile_frames_fail_alone_and_the_others_are_fitted(base, tmp_path, mon
     assert "flagged full_mask" in err
 
 
+@pytest.mark.slow
 def test_an_unexpected_error_fails_its_frame_with_the_traceback_in_the_log(data, tmp_path, monkeypatch, capsys, caplog):
     import core.fit.fitting as fitting
 
     names = ProxDataset(data).frames(REC)
-    real = fitting.fit_frame
+    real = fitting.fit_frame_in_sequence
 
     def fit_frame(frame, *a, **k):
         if frame.name == names[1]:
             raise ZeroDivisionError("planted bug")
         return real(frame, *a, **k)
 
-    monkeypatch.setattr(fitting, "fit_frame", fit_frame)
+    monkeypatch.setattr(fitting, "fit_frame_in_sequence", fit_frame)
     out = tmp_path / "out"
     caplog.set_level("INFO", logger="core.fit.batch")
     assert _fit(data, out, "--frames", "#0:3") == 3
@@ -140,6 +142,7 @@ def test_an_unexpected_error_fails_its_frame_with_the_traceback_in_the_log(data,
 
 
 # -- results folders never run code ---------------------------------------------------------
+@pytest.mark.slow
 def test_a_planted_pickle_does_not_run_through_resume(data, tmp_path, capsys):
     out = tmp_path / "out"
     names = ProxDataset(data).frames(REC)
@@ -176,6 +179,7 @@ def _extension_module(name: str):
     return importlib.import_module(f"{pkg}.{name}")
 
 
+@pytest.mark.slow
 def test_a_planted_pickle_does_not_run_through_the_blender_read_back(data, tmp_path):
     _read_back = _extension_module("fz_blender_addon.tasks")._read_back
 
@@ -210,13 +214,14 @@ def test_results_of_prox_and_of_both_numpy_pickle_forms_are_read(tmp_path):
 
 
 # -- --overwrite, is_done, leftovers, resume -------------------------------------------------
+@pytest.mark.slow
 def test_a_failed_refit_leaves_a_failed_frame_not_a_stale_result(data, tmp_path, monkeypatch):
     import core.fit.fitting as fitting
 
     out = tmp_path / "out"
     names = ProxDataset(data).frames(REC)
     assert _fit(data, out, "--frames", "#0:2") == 0
-    monkeypatch.setattr(fitting, "fit_frame", lambda *a, **k: 1 / 0)
+    monkeypatch.setattr(fitting, "fit_frame_in_sequence", lambda *a, **k: 1 / 0)
     assert _fit(data, out, "--frames", "#0:2", "--overwrite") == 1   # nothing fitted
     for n in names[:2]:
         assert _record(out, REC, n)["status"] == "failed"
@@ -227,6 +232,7 @@ def test_a_failed_refit_leaves_a_failed_frame_not_a_stale_result(data, tmp_path,
     assert all(is_done(out, REC, n) for n in names[:2])
 
 
+@pytest.mark.slow
 def test_is_done_needs_the_three_files_of_a_successful_fit(data, tmp_path):
     out = tmp_path / "out"
     name = ProxDataset(data).frames(REC)[0]
@@ -243,6 +249,7 @@ def test_is_done_needs_the_three_files_of_a_successful_fit(data, tmp_path):
     assert not is_done(out, REC, name)
 
 
+@pytest.mark.slow
 def test_a_leftover_failed_json_is_refitted_by_a_run_without_flags(data, tmp_path, capsys):
     out = tmp_path / "out"
     names = ProxDataset(data).frames(REC)
@@ -329,6 +336,7 @@ def test_broken_scene_files_are_refused_naming_the_file(data, tmp_path, capsys):
 
 
 # -- frame selection ---------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_value_that_names_a_frame_is_a_name_and_indices_need_a_hash(base, tmp_path):
     ds = ProxDataset(base)
     assert ds.frames(DIGITS) == ["00001", "00002", "00003"]
@@ -366,6 +374,7 @@ def test_the_external_engines_frames_go_through_the_same_path(base, tmp_path):
 
 
 # -- exit codes and small messages ---------------------------------------------------------------
+@pytest.mark.slow
 def test_exit_codes_and_messages(data, tmp_path, capsys):
     out = tmp_path / "out"
     assert _fit(data, out, "--frames", "#0") == 0

@@ -218,6 +218,7 @@ def test_scan_points_on_known_plane_and_pixels(good_frame):
     np.testing.assert_allclose(f.scan_colors[:, 1], uv_c[:, 1] / 1079.0, atol=0.03)
 
 
+@pytest.mark.slow
 def test_scan_covers_expected_depth_pixels(good_frame):
     """Independent forward model: every depth pixel whose exact colour projection is clearly
     on the mask is in the scan, and no pixel clearly off it is."""

@@ -108,6 +108,7 @@ FAST = ["optim.max_iter=3", "optim.max_outer=1", "init.max_iter=4", "init.always
         "init.yaw_sweep_deg=180.0", "stages.body.max_iter=3"]
 
 
+@pytest.mark.slow
 def test_fz_bench_writes_its_report(tmp_path, anny_model):
     from core.cli import main
     from core.synth.generate import PRESETS, generate

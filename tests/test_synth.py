@@ -40,6 +40,7 @@ def _scan_distances(ds, rec, frame, faces):
     return f, gt, np.sqrt(d2)
 
 
+@pytest.mark.slow
 def test_round_trip_ideal(ideal_set, anny_model):
     out, rows = ideal_set
     ds = ProxDataset(out)
@@ -65,6 +66,7 @@ def test_round_trip_ideal(ideal_set, anny_model):
         assert str(gt["scene_type"]) == r["scene_type"]
 
 
+@pytest.mark.slow
 def test_round_trip_with_noise(noisy_set, anny_model):
     out, rows = noisy_set
     ds = ProxDataset(out)
@@ -73,6 +75,7 @@ def test_round_trip_with_noise(noisy_set, anny_model):
     assert max(medians) < 0.02
 
 
+@pytest.mark.slow
 def test_deterministic_by_seed(tmp_path, anny_model):
     cfg = _cfg(seed=11, scene_types=("sofa",), frames_per_recording=1, depth_noise=1.0, keypoint_noise=1.0, previews=False)
 

@@ -58,7 +58,7 @@ def _resolve(method_or_path) -> Path:
     if text.endswith(".toml"):
         p = Path(text)
         if not p.is_file():
-            raise ParameterError(f"no such config file: {p}")
+            raise ParameterError(f"no such config file {p}")
         return p
     return config_path(text)
 
