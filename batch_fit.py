@@ -1,7 +1,8 @@
 """Headless batch fitting with the FZ Fit extension.
 
     blender -b --python-exit-code 1 -P batch_fit.py -- --data DIR --recording REC --method ours --out OUT \
-        [--frames SPEC] [--figure] [--shard I/N] [--resume | --overwrite] [--set key=value ...]
+        [--frames SPEC] [--figure] [--shard I/N] [--workers N | --scheduler tcp://HOST:PORT]
+        [--resume | --overwrite] [--set key=value ...]
     python batch_fit.py -- (the same arguments)            # with the bpy module (pip install bpy)
 
 Registers the extension from this folder (the repository root is the extension's source
@@ -16,7 +17,12 @@ frames with the method (synchronously: background mode), and writes
 
 ``--frames``: ``0`` (the first), ``start:stop:step`` over the sorted frame list, or names
 separated by commas (default: all). ``--shard I/N`` keeps every N-th selected frame starting at
-the I-th (0 <= I < N), so N processes can share a recording. ``--resume`` skips frames whose
+the I-th (0 <= I < N), so N processes can share a recording by hand. ``--workers N`` (or
+``--scheduler tcp://HOST:PORT``) fits the selected frames with the engine of ``fz fit-many``
+(Dask's scheduler: one task per recording, a dead worker's task run again) and then builds the
+body from the results; it needs ``dask`` and ``distributed`` in this Python (``pip install
+dask==2026.8.0 distributed==2026.8.0``; the Blender zips do not bundle them). Without it the
+frames are fitted here, one after another, and Dask is never imported. ``--resume`` skips frames whose
 results exist (their fits are read back into the body); ``--overwrite`` refits them; with
 neither, existing results are an error. Exit status: 0 when at least one frame is fitted (or
 already done), 1 on any failure (a clear ``batch_fit.py: error: ...`` on stderr), 2 on bad
@@ -76,6 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figure", action="store_true", help="also render the figure of the first fitted frame")
     p.add_argument("--shard", type=parse_shard, default=None, metavar="I/N",
                    help="fit every N-th selected frame starting at the I-th")
+    p.add_argument("--workers", type=int, default=0,
+                   help="fit with the engine on a local Dask cluster of N worker processes, then build the body "
+                        "from the results (needs dask and distributed in this Python; default 0: fit here)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="fit with the engine on this running Dask cluster (as --workers)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="skip frames that are already fitted")
     g.add_argument("--overwrite", action="store_true", help="refit and replace existing results")
@@ -199,9 +210,16 @@ def run(args) -> int:
     p.results_root = ""
 
     t0 = time.monotonic()
+    engine = None
+    if args.workers > 0 or args.scheduler:
+        engine = fit_with_engine(args, names, out)
+        names = [n for n in names if writer.is_done(out, args.recording, n)]
+        if not names:
+            raise BatchError(f"fit {label}: none of the frames could be fitted")
     _call(bpy.ops.fz.import_scene, "import the scene")
     _call(bpy.ops.fz.fit_sequence, f"fit {label}", frames=",".join(names), output=str(out),
-          resume=bool(args.resume), overwrite=bool(args.overwrite), warm_start=not args.no_warm_start)
+          resume=bool(args.resume) or engine is not None, overwrite=bool(args.overwrite) and engine is None,
+          warm_start=not args.no_warm_start)
     body = next((o for o in reversed(rig_builder.bodies(scene, args.recording)) if o.get("fz_method") == args.method),
                 None)
     if body is None:
@@ -209,6 +227,8 @@ def run(args) -> int:
     status = list(body.get("fz_status", []))
     fitted, skipped = status.count("fitted"), status.count("skipped")
     failed = len(names) - fitted - skipped
+    if engine is not None:  # the body read the engine's results back: count what the engine did
+        fitted, failed, skipped = engine["fitted"], engine["failed"], engine["skipped"]
     stem = args.recording + (f"_shard{args.shard[0]}of{args.shard[1]}" if args.shard else "")
     figure = None
     if args.figure:
@@ -223,6 +243,46 @@ def run(args) -> int:
     print(f"{PROG}: {label}: {fitted} fitted, {skipped} skipped (already done), {failed} failed in {secs:.0f} s; "
           f"results in {out}; blend {blend}" + (f"; figure {figure}" if figure else ""), file=sys.stderr)
     return 0
+
+
+def fit_with_engine(args, names: list, out: Path) -> dict:
+    """Fit ``names`` into ``out`` with the engine's Dask job (``core.fit.distributed``), on a local
+    cluster of ``--workers`` processes or on ``--scheduler``; returns its counts.
+
+    The engine is imported from this folder as the package ``core`` (not the extension's copy), so
+    that worker processes can import the tasks; the config is the extension's (method, quality
+    preset and overrides). Dask is imported here only: without --workers / --scheduler this
+    script needs none of it, as the Blender zips do not bundle it."""
+    import importlib
+
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    try:
+        from core.fit import distributed as D
+    except ImportError as e:
+        raise BatchError(f"cannot import the engine from {ROOT} ({e})") from None
+    tasks_mod = importlib.import_module(f"{MODULE}.fz_blender_addon.tasks")
+    cfg, _ = tasks_mod.method_config(args.method, args.quality, args.set)
+    kwargs = {"model_path": os.path.abspath(args.model_path)} if args.model_path else {}
+    # the job writes into ROOT/<key>: here the key is the name of this method's folder OUT
+    job = D.FitJob(data=os.path.abspath(args.data), root=str(out.parent), configs={out.name: cfg},
+                   body_model=args.body_model, model_kwargs=kwargs, overwrite=bool(args.overwrite),
+                   warm_start=not args.no_warm_start)
+    task = D.FitTask(out.name, args.recording, tuple(names))
+    try:
+        client, close = D.open_client(workers=args.workers or None, scheduler=args.scheduler)
+    except Exception as e:  # noqa: BLE001 - FZError of the top-level engine: missing dask, bad address
+        raise BatchError(str(e)) from None
+    try:
+        tally = D.run_job(job, [task], client)
+    finally:
+        close()
+        D.clean_job(job, [out.name])
+    for line in [*tally.messages, *tally.task_errors]:
+        print(f"{PROG}: {line}", file=sys.stderr)
+    if tally.task_errors:
+        raise BatchError(f"the engine's task failed: {tally.task_errors[0]}")
+    return tally.counts()
 
 
 def main(argv=None) -> int:

@@ -20,6 +20,7 @@ COMMANDS = {
     "warm": (".body.show", "build the body models' caches (Anny's takes about a minute the first time)"),
     "synth": (".synth.cli", "write a synthetic PROX-layout dataset with ground truth"),
     "fit": (".fit.cli", "fit bodies to PROX-layout recordings (smplify-d, prox-d, fz-tsv)"),
+    "fit-many": (".fit.many_cli", "fit whole datasets on many processes or machines (Dask)"),
     "eval": (".evaluation.cli", "tables and plots of the paper's metrics over fitted results"),
     "train": (".freezone.train", "train the free-zone network (FZNet)"),
     "demo": (".demo", "the whole pipeline on a small embedded synthetic recording"),
