@@ -19,8 +19,9 @@ frames with the method (synchronously: background mode), and writes
 separated by commas (default: all). ``--shard I/N`` keeps every N-th selected frame starting at
 the I-th (0 <= I < N), so N processes can share a recording by hand. ``--workers N`` (or
 ``--scheduler tcp://HOST:PORT``) fits the selected frames with the engine of ``fz fit-many``
-(Dask's scheduler: one task per recording, a dead worker's task run again) and then builds the
-body from the results; it needs ``dask`` and ``distributed`` in this Python (``pip install
+(Dask's scheduler: the frames in ``--chunk``s, by default one per worker, each warm-started
+by fitting the frame before it; a dead worker's task run again) and then builds the body from
+the results; it needs ``dask`` and ``distributed`` in this Python (``pip install
 dask==2026.8.0 distributed==2026.8.0``; the Blender zips do not bundle them). Without it the
 frames are fitted here, one after another, and Dask is never imported. ``--resume`` skips frames whose
 results exist (their fits are read back into the body); ``--overwrite`` refits them; with
@@ -87,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "from the results (needs dask and distributed in this Python; default 0: fit here)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="fit with the engine on this running Dask cluster (as --workers)")
+    p.add_argument("--chunk", type=int, default=0,
+                   help="with --workers / --scheduler: tasks of at most N frames (default: the frames shared "
+                        "evenly among the workers; one task with --scheduler)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="skip frames that are already fitted")
     g.add_argument("--overwrite", action="store_true", help="refit and replace existing results")
@@ -268,13 +272,16 @@ def fit_with_engine(args, names: list, out: Path) -> dict:
     job = D.FitJob(data=os.path.abspath(args.data), root=str(out.parent), configs={out.name: cfg},
                    body_model=args.body_model, model_kwargs=kwargs, overwrite=bool(args.overwrite),
                    warm_start=not args.no_warm_start)
-    task = D.FitTask(out.name, args.recording, tuple(names))
+    # frames of one task stay sequential (warm starts): chunks, each warm-started by its overlap
+    # frame, are what lets several workers share the recording
+    chunk = args.chunk or (-(-len(names) // args.workers) if args.workers > 0 and not args.scheduler else 0)
+    tasks = D.chunk_tasks(out.name, args.recording, names, chunk)
     try:
         client, close = D.open_client(workers=args.workers or None, scheduler=args.scheduler)
     except Exception as e:  # noqa: BLE001 - FZError of the top-level engine: missing dask, bad address
         raise BatchError(str(e)) from None
     try:
-        tally = D.run_job(job, [task], client)
+        tally = D.run_job(job, tasks, client)
     finally:
         close()
         D.clean_job(job, [out.name])

@@ -258,3 +258,49 @@ def test_tally_keeps_a_retried_task_s_work():
     tally2 = Tally([t2])
     tally2.error(t2, "KilledWorker")
     assert tally2.counts()["failed"] == 1 and tally2.task_errors
+
+
+# -- batch_fit.py (headless Blender) on the same engine ------------------------------------------------
+needs_bpy = pytest.mark.skipif(__import__("importlib").util.find_spec("bpy") is None, reason="needs the bpy module")
+
+
+def _batch(dataset, out, *extra, env=None, timeout=600):
+    """``python batch_fit.py -- ...`` in a child process: (returncode, stderr)."""
+    env = {**os.environ, **(env or {})}
+    env.pop("BLENDER_USER_RESOURCES", None)
+    proc = subprocess.run([sys.executable, str(ROOT / "batch_fit.py"), "--", "--data", str(dataset), "--recording",
+                           F.REC_GOOD, "--method", "smplify-d", "--out", str(out), *FAST, *extra],
+                          cwd=str(out.parent), capture_output=True, text=True, timeout=timeout, env=env)
+    return proc.returncode, proc.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+@needs_bpy
+def test_batch_fit_with_workers_fits_on_the_engine_and_builds_the_body(dataset, tmp_path):
+    out = tmp_path / "smplify-d"
+    rc, err = _batch(dataset, out, "--frames", "0:4", "--workers", "2")
+    assert rc == 0, err[-3000:]
+    assert "4 fitted, 0 skipped (already done), 0 failed" in err, err[-3000:]
+    assert all(is_done(out, F.REC_GOOD, F.frame_name(i)) for i in (1, 2, 3, 4))
+    assert (out / "blender" / f"{F.REC_GOOD}.blend").stat().st_size > 10_000
+    assert json.loads((out / "run.json").read_text())["method"] == "smplify-d"
+    _assert_clean(tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+@needs_bpy
+def test_batch_fit_needs_dask_only_when_asked_for_workers(dataset, tmp_path):
+    """With dask and distributed made unimportable, batch_fit.py still fits here, one frame after
+    another, and ``--workers`` says how to install them."""
+    fake = tmp_path / "no_dask"
+    for name in ("dask", "distributed"):
+        (fake / name).mkdir(parents=True)
+        (fake / name / "__init__.py").write_text(f"raise ImportError('{name} hidden by the test')\n")
+    env = {"PYTHONPATH": os.pathsep.join([str(fake), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    out = tmp_path / "smplify-d"
+    rc, err = _batch(dataset, out, "--frames", "0", "--workers", "2", env=env)
+    assert rc == 1 and "pip install dask==" in err and "batch_fit.py: error:" in err, err[-3000:]
+    rc, err = _batch(dataset, out, "--frames", "0", env=env)
+    assert rc == 0 and "1 fitted" in err, err[-3000:]

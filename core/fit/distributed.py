@@ -85,15 +85,18 @@ def plan_tasks(ds, methods: list[str], recordings: list[str], frames_spec=None, 
     """The tasks of a job: for each method and recording, the frames ``ds.select(rec, frames_spec)``
     in one task, or (``chunk`` > 0) in chunks of at most ``chunk`` frames, each after the first
     with the previous selected frame as its overlap frame."""
-    tasks = []
-    for method in methods:
-        for rec in recordings:
-            names = list(ds.select(rec, frames_spec))
-            size = int(chunk) if chunk and chunk > 0 else max(1, len(names))
-            for k, start in enumerate(range(0, len(names), size)):
-                tasks.append(FitTask(method, rec, tuple(names[start:start + size]),
-                                     overlap=names[start - 1] if start > 0 else None, chunk=k))
-    return tasks
+    return [t for method in methods for rec in recordings
+            for t in chunk_tasks(method, rec, ds.select(rec, frames_spec), chunk)]
+
+
+def chunk_tasks(method: str, recording: str, names: list[str], chunk: int = 0) -> list[FitTask]:
+    """``names`` (in fitting order) as one task, or as tasks of at most ``chunk`` frames, each after
+    the first with the frame before it as its overlap frame."""
+    names = list(names)
+    size = int(chunk) if chunk and chunk > 0 else max(1, len(names))
+    return [FitTask(method, recording, tuple(names[start:start + size]),
+                    overlap=names[start - 1] if start > 0 else None, chunk=k)
+            for k, start in enumerate(range(0, len(names), size))]
 
 
 def _ledger(job: FitJob, method: str, recording: str, frame: str) -> Path:
