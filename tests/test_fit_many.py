@@ -304,3 +304,23 @@ def test_batch_fit_needs_dask_only_when_asked_for_workers(dataset, tmp_path):
     assert rc == 1 and "pip install dask==" in err and "batch_fit.py: error:" in err, err[-3000:]
     rc, err = _batch(dataset, out, "--frames", "0", env=env)
     assert rc == 0 and "1 fitted" in err, err[-3000:]
+
+
+def test_a_recording_that_cannot_be_fitted_is_reported_not_retried(dataset, tmp_path):
+    import shutil
+
+    from core.data import ProxDataset
+    from core.fit.config import load_config
+    from core.fit.distributed import FitJob, plan_tasks, run_job
+
+    data = tmp_path / "data"
+    shutil.copytree(dataset, data)
+    for scan in (data / "scenes").glob("*.ply"):
+        scan.unlink()
+    job = FitJob(data=str(data), root=str(tmp_path / "out"), configs={"smplify-d": load_config("smplify-d")})
+    tasks = plan_tasks(ProxDataset(data), ["smplify-d"], [F.REC_GOOD], "0:2")
+    tally = run_job(job, tasks)
+    assert len(tally.task_errors) == 1 and "scenes" in tally.task_errors[0], tally.task_errors
+    c = tally.counts()
+    assert (c["fitted"], c["failed"], c["remaining"]) == (0, 2, 0)
+    assert not list((tmp_path / "out").rglob("*.pkl"))

@@ -185,13 +185,23 @@ def _publish(scratch: Path, out: Path, recording: str, frame: str, status: str) 
 
 
 def run_task(job: FitJob, task: FitTask, report: Callable[[dict], None] | None = None) -> dict:
-    """Fit one task (on a worker, or here); returns {'key', 'frames': {frame: status}, 'messages'}.
+    """Fit one task (on a worker, or here); returns {'key', 'frames': {frame: status}, 'messages'},
+    plus 'error' (the message) when the recording cannot be fitted at all (no scene, unreadable
+    calibration: an ``FZError``, which a retry would only repeat).
 
     status per frame: 'fitted' (by this job, in this attempt or an earlier one), 'failed' (its
     metrics JSON says why) or 'skipped' (done before this job). ``report(event)`` is called
-    after each frame with {'key', 'frame', 'status', 'message'}. A bad frame never raises; a bad
-    recording (no scene, unreadable calibration) raises ``FZError``.
+    after each frame with {'key', 'frame', 'status', 'message'}. A bad frame never raises.
     """
+    from ..errors import FZError
+
+    try:
+        return _run_task(job, task, report)
+    except FZError as exc:
+        return {"key": task.key, "frames": {}, "messages": [], "error": str(exc)}
+
+
+def _run_task(job: FitJob, task: FitTask, report) -> dict:
     out = method_out(job.root, task.method)
     statuses, messages = {}, []
 
@@ -255,7 +265,11 @@ class Tally:
         if status != "skipped" or k not in self.status:
             self.status[k] = status
 
-    def result(self, res: dict) -> None:
+    def result(self, res: dict, task: FitTask | None = None) -> None:
+        """A task's result; one with an 'error' counts as ``error(task, ...)``."""
+        if res.get("error") and task is not None:
+            self.error(task, res["error"])
+            return
         method_rec = res["key"].split("#")[0]
         for frame, status in res["frames"].items():
             self.status[(method_rec, frame)] = status
@@ -299,8 +313,6 @@ def run_job(job: FitJob, tasks: list[FitTask], client=None, on_progress: Callabl
     ``on_progress(tally)`` is called whenever something changed. A task that still fails is
     recorded in ``tally.task_errors`` (its unfinished frames count as failed); the others go on.
     """
-    from ..errors import FZError
-
     tally = Tally(tasks)
     work = []
     for task in tasks:  # tasks with nothing left are not sent anywhere
@@ -317,8 +329,8 @@ def run_job(job: FitJob, tasks: list[FitTask], client=None, on_progress: Callabl
 
         for task in tasks:
             try:
-                tally.result(run_task(job, task, report))
-            except (FZError, OSError) as exc:
+                tally.result(run_task(job, task, report), task)
+            except OSError as exc:
                 tally.error(task, str(exc))
             if on_progress:
                 on_progress(tally)
@@ -347,7 +359,7 @@ def run_job(job: FitJob, tasks: list[FitTask], client=None, on_progress: Callabl
                 task = pending.pop(fut)
                 changed = True
                 if fut.status == "finished":
-                    tally.result(fut.result())
+                    tally.result(fut.result(), task)
                 else:
                     exc = fut.exception()
                     tally.error(task, f"{type(exc).__name__}: {exc}")
