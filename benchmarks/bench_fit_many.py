@@ -8,9 +8,9 @@ loop, and the Dask scheduler's overhead per task.
    sequences, single frames and occluders, with fewer recordings), written once into OUT/data;
 2. the sequential loop: one ``fz fit`` command per recording, one after another (what a shell
    loop does: each command starts Python and loads the body model);
-3. ``fz fit-many --workers 1`` and ``--workers 2`` (one command each, the local cluster's start
-   included), every result compared with the loop's (identical meshes expected: same fits, same
-   order inside a recording);
+3. ``fz fit-many --workers 0`` (the same tasks in one process, no Dask), ``--workers 1`` and
+   ``--workers 2`` (one command each, the local cluster's start included), every result compared
+   with the loop's (identical meshes expected: same fits, same order inside a recording);
 4. the scheduler: the round trip of a no-op task on a 2-worker local cluster, one at a time
    (latency) and 200 at once (throughput).
 
@@ -90,27 +90,32 @@ def main() -> int:
     recs = ds.recordings()
     n_frames = sum(len(ds.frames(r)) for r in recs)
     sets = [a for s in args.set for a in ("--set", s)]
-    for d in ("seq", "w1", "w2"):
+    for d in ("seq", "w0", "w1", "w2"):
         shutil.rmtree(out / d, ignore_errors=True)
 
     print(f"bench_fit_many: {len(recs)} recordings, {n_frames} frames, {args.method}", file=sys.stderr)
     seq = sum(_fz("fit", "--data", data, "--recording", r, "--method", args.method, "--out", out / "seq" / args.method,
                   *sets, "--no-progress") for r in recs)
     rows = [("sequential `fz fit` loop", 1, seq)]
-    for w in (1, 2):
+    for w in (0, 1, 2):
         dt = _fz("fit-many", "--data", data, "--method", args.method, "--out", out / f"w{w}", "--workers", w, *sets,
                  "--no-progress")
         rows.append((f"`fz fit-many --workers {w}`", w, dt))
-    same = {w: _same(out / f"w{w}" / args.method, out / "seq" / args.method) for w in (1, 2)}
+    same = {w: _same(out / f"w{w}" / args.method, out / "seq" / args.method) for w in (0, 1, 2)}
     over = scheduler_overhead()
 
     lines = [f"{len(recs)} recordings, {n_frames} frames, method {args.method}"
              + (f" ({', '.join(args.set)})" if args.set else "") + f", {os.cpu_count()} cores",
-             "", "| run | workers | wall s | frames/s | speed-up | efficiency |", "|---|---|---|---|---|---|"]
+             "", "| run | worker processes | wall s | frames/s | speed-up vs the loop | speed-up vs one process "
+             "| efficiency (vs one process, per worker) |", "|---|---|---|---|---|---|---|"]
+    one = rows[1][2]  # fit-many --workers 0: the same tasks in one process, no Dask
     for name, w, dt in rows:
-        sp = seq / dt
-        lines.append(f"| {name} | {w} | {dt:.1f} | {n_frames / dt:.3f} | {sp:.2f} | {sp / w * 100:.0f} % |")
-    lines += ["", f"identical meshes vs the loop: 1 worker {same[1][0]}/{same[1][1]}, 2 workers {same[2][0]}/{same[2][1]}",
+        n = max(w, 1)
+        lines.append(f"| {name} | {w} | {dt:.1f} | {n_frames / dt:.3f} | {seq / dt:.2f} | {one / dt:.2f} "
+                     f"| {one / dt / n * 100:.0f} % |")
+    lines += ["", "`--workers 0`: no Dask, the tasks one after another in the command's own process; "
+              "every command's wall time includes Python's start and loading the body model (per process).",
+              "", "identical meshes vs the loop: " + ", ".join(f"{w} worker(s) {same[w][0]}/{same[w][1]}" for w in (0, 1, 2)),
               f"scheduler overhead per no-op task (2-worker local cluster): {over['latency_s'] * 1e3:.1f} ms one at a "
               f"time, {over['throughput_s'] * 1e3:.2f} ms each with 200 at once"]
     report = "\n".join(lines) + "\n"
