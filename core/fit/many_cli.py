@@ -111,7 +111,7 @@ def prepare(args):
 def run(args) -> int:
     from tqdm import tqdm
 
-    from .distributed import clean_job, open_client, pending_frames, run_job
+    from .distributed import cached_model, clean_job, open_client, pending_frames, run_job
 
     job, tasks, recordings = prepare(args)
     methods = list(job.configs)
@@ -122,10 +122,6 @@ def run(args) -> int:
         print(f"{PROG}: nothing to do: all {total} selected frame(s) of {len(methods)} method(s) are already fitted "
               f"in {job.root} (0 fitted, 0 failed, {total} skipped)", file=sys.stderr)
         return 0
-    from .distributed import cached_model
-
-    model = cached_model(job.body_model, job.model_kwargs)  # a bad model fails here, before any worker starts
-    _write_run_jsons(job, methods, recordings, model, args)
     workers = min(args.workers or os.cpu_count() or 1, len(work))  # no idle local workers loading a model
     where = ("this process" if args.workers == 0 else args.scheduler if args.scheduler
              else f"{args.jobs} SLURM job(s)" if args.cluster == "slurm"
@@ -134,6 +130,13 @@ def run(args) -> int:
           f"in {len(work)} task(s) on {where}", file=sys.stderr)
     client, close = (None, None) if args.workers == 0 else \
         open_client(workers, args.scheduler, None if args.cluster == "local" else args.cluster, args.jobs, args.retries)
+    try:
+        model = cached_model(job.body_model, job.model_kwargs)  # for run.json; a bad model fails here
+        _write_run_jsons(job, methods, recordings, model, args)
+    except BaseException:
+        if close is not None:
+            close()
+        raise
     bar = tqdm(total=total, desc=PROG, unit="frame", disable=args.no_progress)
 
     def progress(tally):
