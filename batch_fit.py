@@ -254,8 +254,8 @@ def fit_with_engine(args, names: list, out: Path) -> dict:
     cluster of ``--workers`` processes or on ``--scheduler``; returns its counts.
 
     The engine is imported from this folder as the package ``core`` (not the extension's copy), so
-    that worker processes can import the tasks; the config is the extension's (method, quality
-    preset and overrides). Dask is imported here only: without --workers / --scheduler this
+    that worker processes can import the tasks and unpickle the config (the method with the
+    extension's quality preset, then ``--set``). Dask is imported here only: without --workers / --scheduler this
     script needs none of it, as the Blender zips do not bundle it."""
     import importlib
 
@@ -265,8 +265,16 @@ def fit_with_engine(args, names: list, out: Path) -> dict:
         from core.fit import distributed as D
     except ImportError as e:
         raise BatchError(f"cannot import the engine from {ROOT} ({e})") from None
+    from core.errors import FZError
+    from core.fit.config import load_config
+
+    # the extension's quality preset, then --set; loaded by the engine's copy of the config code,
+    # so that the workers can unpickle it
     tasks_mod = importlib.import_module(f"{MODULE}.fz_blender_addon.tasks")
-    cfg, _ = tasks_mod.method_config(args.method, args.quality, args.set)
+    try:
+        cfg = load_config(args.method, [*tasks_mod.QUALITY_OVERRIDES.get(args.quality, ()), *args.set])
+    except FZError as e:  # a bad method or override
+        raise BatchError(str(e)) from None
     kwargs = {"model_path": os.path.abspath(args.model_path)} if args.model_path else {}
     # the job writes into ROOT/<key>: here the key is the name of this method's folder OUT
     job = D.FitJob(data=os.path.abspath(args.data), root=str(out.parent), configs={out.name: cfg},
@@ -278,7 +286,7 @@ def fit_with_engine(args, names: list, out: Path) -> dict:
     tasks = D.chunk_tasks(out.name, args.recording, names, chunk)
     try:
         client, close = D.open_client(workers=args.workers or None, scheduler=args.scheduler)
-    except Exception as e:  # noqa: BLE001 - FZError of the top-level engine: missing dask, bad address
+    except FZError as e:  # missing dask, an unreachable scheduler
         raise BatchError(str(e)) from None
     try:
         tally = D.run_job(job, tasks, client)
