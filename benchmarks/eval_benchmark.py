@@ -1,7 +1,7 @@
 """Fit every recording of a PROX-layout set with several methods, then print ``fz eval``'s tables.
 
     .venv/bin/python benchmarks/eval_benchmark.py --data DATA --results OUT
-        [--methods smplify-d,prox-d,ours] [--recordings A,B | --every N] [--jobs 2] [--set KEY=VALUE ...]
+        [--methods smplify-d,prox-d,fz-tsv] [--recordings A,B | --every N] [--jobs 2] [--set KEY=VALUE ...]
 
 The fits are one ``fz fit-many`` job (core.fit.distributed): one (method, recording) per task on
 a local Dask cluster of ``--jobs`` single-threaded worker processes (each loads the body model
@@ -38,7 +38,7 @@ def main():
     rc = fz(["fit-many", "--data", args.data, "--method", args.methods, "--out", args.results,
              "--recordings", ",".join(recs), "--workers", str(max(0, args.jobs)), "--resume",
              *[a for s in args.set for a in ("--set", s)]])
-    if rc:
+    if rc not in (0, 3):  # 3: some frames failed (each has its metrics JSON); the tables count them
         return rc
     rc = fz(["eval", "--data", args.data, "--results", args.results, "--no-progress"])
     report = Path(args.results) / "eval" / "report.md"

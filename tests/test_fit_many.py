@@ -86,7 +86,7 @@ def reference(dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "smplify-d"
     for rec in RECS:
         assert main(["fit", "--data", str(dataset), "--recording", rec, "--frames", FRAMES, "--method", "smplify-d",
-                     "--out", str(out), *FAST, "--no-progress"]) == 0
+                     "--out", str(out), *FAST, "--no-progress"]) in (0, 3)  # 3: REC_BAD's frame without depth
     return out
 
 
@@ -107,7 +107,7 @@ def two_workers(dataset, tmp_path_factory):
 @pytest.mark.slow
 def test_two_workers_fit_every_frame_once_as_fz_fit_does(dataset, reference, two_workers):
     root, r = two_workers["root"], two_workers
-    assert r["rc"] == 0, r["stderr"]
+    assert r["rc"] == 3, r["stderr"]  # as fz fit: some frames failed, the others were fitted
     out = root / "smplify-d"
     n = 0
     for rec, names in _selected(dataset).items():
@@ -148,9 +148,9 @@ def test_sequential_chunks_warm_start_from_the_written_overlap_frame(dataset, re
 
 @pytest.mark.slow
 def test_an_overlap_frame_is_fitted_but_not_written(dataset, tmp_path):
+    from core.data import ProxDataset
     from core.fit.config import load_config
     from core.fit.distributed import FitJob, plan_tasks, run_task
-    from core.data import ProxDataset
 
     ds = ProxDataset(dataset)
     sets = [FAST[i + 1] for i in range(0, len(FAST), 2)]
@@ -246,7 +246,7 @@ def test_missing_engines_name_the_install_command(monkeypatch):
 def test_tally_keeps_a_retried_task_s_work():
     from core.fit.distributed import FitTask, Tally
 
-    t = FitTask("ours", "rec", ("a", "b", "c"))
+    t = FitTask("fz-tsv", "rec", ("a", "b", "c"))
     tally = Tally([t])
     tally.event(t.key, "a", "fitted")
     tally.event(t.key, "a", "skipped")  # the retried task sees its own earlier work as done
@@ -254,7 +254,7 @@ def test_tally_keeps_a_retried_task_s_work():
     tally.result({"key": t.key, "frames": {"a": "fitted", "b": "failed", "c": "skipped"}})
     c = tally.counts()
     assert (c["fitted"], c["failed"], c["skipped"], c["remaining"]) == (1, 1, 1, 0)
-    t2 = FitTask("ours", "rec2", ("x",))
+    t2 = FitTask("fz-tsv", "rec2", ("x",))
     tally2 = Tally([t2])
     tally2.error(t2, "KilledWorker")
     assert tally2.counts()["failed"] == 1 and tally2.task_errors

@@ -255,6 +255,9 @@ class Tally:
 
     def __init__(self, tasks: list[FitTask]):
         self.total = sum(len(t.frames) for t in tasks)
+        self.totals: dict = {}  # method -> selected frames
+        for t in tasks:
+            self.totals[t.method] = self.totals.get(t.method, 0) + len(t.frames)
         self.status: dict = {}
         self.messages: list = []
         self.task_errors: list = []
@@ -282,11 +285,12 @@ class Tally:
 
     def counts(self, method: str | None = None) -> dict:
         """{'fitted', 'failed', 'skipped', 'remaining', 'fps'} (of one method's frames, or of all)."""
-        c = {"fitted": 0, "failed": 0, "skipped": 0}
+        c: dict = {"fitted": 0, "failed": 0, "skipped": 0}
         for (method_rec, _), s in self.status.items():
             if method is None or method_rec.split("/")[0] == method:
                 c[s] = c.get(s, 0) + 1
-        c["remaining"] = self.total - len(self.status)
+        total = self.total if method is None else self.totals.get(method, 0)
+        c["remaining"] = total - c["fitted"] - c["failed"] - c["skipped"]
         c["fps"] = c["fitted"] / max(time.monotonic() - self.t0, 1e-9)
         return c
 
@@ -361,8 +365,8 @@ def run_job(job: FitJob, tasks: list[FitTask], client=None, on_progress: Callabl
                 if fut.status == "finished":
                     tally.result(fut.result(), task)
                 else:
-                    exc = fut.exception()
-                    tally.error(task, f"{type(exc).__name__}: {exc}")
+                    err = fut.exception()
+                    tally.error(task, f"{type(err).__name__}: {err}")
             if changed and on_progress:
                 on_progress(tally)
     finally:

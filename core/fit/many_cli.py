@@ -11,17 +11,21 @@ scheduler: by default a ``LocalCluster`` with one single-threaded worker process
 ``--cluster slurm --jobs N`` starts N SLURM jobs with dask-jobqueue (``pip install
 dask-jobqueue``; cores, memory and queue come from ``~/.config/dask/jobqueue.yaml``), e.g.::
 
-    fz fit-many --data /shared/prox --method ours,prox-d --out /shared/results --cluster slurm --jobs 20 --resume
+    fz fit-many --data /shared/prox --method fz-tsv,prox-d --out /shared/results --cluster slurm --jobs 20 --resume
 
 ``--workers 0`` fits everything in this process, one task after another, without Dask.
 Results go to ``ROOT/<method>/``, the layout of ``fz fit --out``, so ``fz eval --results ROOT``
 reads them. ``--resume`` skips finished frames (a re-run after any failure finishes the job; a
 run with nothing left says so and fits nothing); ``--overwrite`` refits them; with neither,
 existing results are an error. The task of a worker that died is run again (``--retries``).
+
+Exit status, as ``fz fit``'s: 0 when every selected frame was fitted or skipped; 3 when some
+frames failed and the others were fitted or skipped (each failed frame has its metrics JSON with
+the reason); 1 on a user error, when a recording could not be fitted at all (no scene, a task
+that failed every retry), or when no frame could be fitted.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -62,14 +66,13 @@ def register(parser) -> None:
 
 def _write_run_jsons(job, methods, recordings, model, args) -> None:
     """Each method folder's run.json (config, versions, recordings), as ``fz fit`` writes it."""
-    from .cli import _write_run_json
+    from .api import write_run_json
 
     for method in methods:
         out = Path(job.root) / method
         out.mkdir(parents=True, exist_ok=True)
         for rec in recordings:
-            _write_run_json(out, method, job.configs[method], model,
-                            argparse.Namespace(data=args.data, recording=rec, set=list(args.set)))
+            write_run_json(out, job.configs[method], model, args.data, rec, list(args.set))
 
 
 def prepare(args):
@@ -85,7 +88,7 @@ def prepare(args):
     configs = {}
     for spec in [m.strip() for m in args.method.split(",") if m.strip()]:
         cfg = load_config(spec, args.set)
-        name = cfg.get("method", spec)
+        name = cfg.method
         if name in configs:
             raise ParameterError(f"--method: '{name}' given twice")
         configs[name] = cfg
@@ -167,4 +170,6 @@ def run(args) -> int:
           f"in {seconds:.0f} s ({c['fitted'] / max(seconds, 1e-9):.2f} frames/s); results in {job.root}", file=sys.stderr)
     if tally.task_errors:
         return 1
-    return 1 if c["failed"] and not c["fitted"] and not c["skipped"] else 0
+    if not c["failed"]:
+        return 0
+    return 3 if c["fitted"] or c["skipped"] else 1
