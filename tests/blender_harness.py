@@ -721,10 +721,11 @@ def run_zip_install(zip_path, work_dir, timeout: float = 120.0) -> dict:
 FIT_SEED = 3  # a seed whose chair recording keeps both frames (the motion does not hit the furniture)
 FIT_EMPTY_REC = "SynChair000_00002_01"  # one frame: no keypoints, an empty body mask
 FIT_NO_SCENE_REC = "Nowhere_00001_01"  # frames, but no scenes/Nowhere.ply nor cam2world/Nowhere.json
-# A fast config for every method (keys of tables a method lacks, e.g. freezone.*, are skipped for it).
+# A fast config for every method (every method has every table, so one list serves them all; the
+# warm-start stages stay each method's own, since stages are named per method).
 FAST_OVERRIDES = ["optim.max_iter=1", "optim.max_outer=1", "init.max_iter=3", "init.yaw_sweep_deg=180.0",
                   "init.always_flip=false", 'init.postures=["upright"]', "warm_start.max_outer=1",
-                  "warm_start.stages=[-1]", "visibility.body_raycast=false", "freezone.dim=24", "tsv.n_points=256"]
+                  "visibility.body_raycast=false", "freezone.dim=24", "tsv.n_points=256"]
 
 
 def build_fit_fixture(root, model=None) -> dict:

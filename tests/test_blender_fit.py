@@ -468,9 +468,10 @@ def test_overrides_for_several_methods():
     finally:
         sys.path.remove(str(ROOT.parent))
     assert tasks.parse_overrides("a=1; b=[1, 2]\nc=x") == ["a=1", "b=[1, 2]", "c=x"]
-    cfg, skipped = tasks.method_config("prox-d", overrides=["freezone.dim=24", "optim.max_iter=3"])
-    assert skipped == ["freezone.dim"] and cfg["optim"]["max_iter"] == 3
-    cfg, skipped = tasks.method_config("fz-tsv", "fast", ["freezone.dim=24"])
-    assert skipped == [] and cfg["freezone"]["dim"] == 24 and cfg["optim"]["max_outer"] == 1
+    # every method has every table: one list of overrides serves them all
+    cfg = tasks.method_config("prox-d", overrides=["freezone.dim=24", "optim.max_iter=3"])
+    assert cfg.freezone.dim == 24 and cfg.optim.max_iter == 3
+    cfg = tasks.method_config("fz-tsv", "fast", ["freezone.dim=24"])
+    assert cfg.freezone.dim == 24 and cfg.optim.max_outer == 1
     with pytest.raises(Exception, match="optim.bogus"):
         tasks.method_config("fz-tsv", overrides=["optim.bogus.x=1"])
