@@ -1,6 +1,6 @@
 """Headless batch fitting with the FZ Fit extension.
 
-    blender -b --python-exit-code 1 -P batch_fit.py -- --data DIR --recording REC --method ours --out OUT \
+    blender -b --python-exit-code 1 -P batch_fit.py -- --data DIR --recording REC --method fz-tsv --out OUT \
         [--frames SPEC] [--figure] [--shard I/N] [--workers N | --scheduler tcp://HOST:PORT]
         [--resume | --overwrite] [--set key=value ...]
     python batch_fit.py -- (the same arguments)            # with the bpy module (pip install bpy)
@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="PROX-layout dataset folder")
     p.add_argument("--recording", required=True, help="recording name (recordings/<REC>)")
     p.add_argument("--frames", default=None, help="0, start:stop:step or names separated by commas (default: all)")
-    p.add_argument("--method", default="ours", help="ours, prox-d, smplify-d or an ablation (default: ours)")
+    p.add_argument("--method", default="fz-tsv", help="fz-tsv (alias ours), prox-d, smplify-d or an ablation (default: fz-tsv)")
     p.add_argument("--out", required=True, help="this method's output folder (as for `fz fit`)")
     p.add_argument("--figure", action="store_true", help="also render the figure of the first fitted frame")
     p.add_argument("--shard", type=parse_shard, default=None, metavar="I/N",
@@ -182,6 +182,7 @@ def run(args) -> int:
     errors = importlib.import_module(f"{MODULE}.core.errors")
     writer = importlib.import_module(f"{MODULE}.core.data.writer")
     rig_builder = importlib.import_module(f"{MODULE}.fz_blender_addon.rig_builder")
+    args.method = importlib.import_module(f"{MODULE}.core.fit.config").canonical_method(args.method)  # "ours" too
     out = Path(args.out).resolve()
     try:
         ds = prox.ProxDataset(args.data)
