@@ -71,7 +71,7 @@ def set_scene(scene, settings: dict) -> None:
 
 
 def body_facts(bpy, settings: dict) -> dict:
-    name = f"fz-tsv {settings['recording']}"
+    name = f"fz-tsv {settings['recording']} frame 1"  # Fit Body on Blender frame 1
     body = bpy.data.objects.get(name)
     rig = body.parent if body is not None else None
     return {"name": name, "exists": body is not None, "type": body.type if body else None,

@@ -72,7 +72,7 @@ FAILURES = {  # case -> a piece of the error message
     "frame_outside": "the current frame (99) is outside recording",
     "bad_frames": "7:9",
     "bad_override": "config key 'optim.bogus.x'",
-    "unknown_method_key": "config key 'optim.nosuch.x'",
+    "unknown_method_key": "config key 'nosuchtable'",
     "figure_without_bodies": "no fitted body",
     "inject_properties": "injected failure",
     "inject_keyframes": "injected failure",

@@ -12,7 +12,7 @@ from core.fit.config_schema import MethodConfig
 def test_every_method_config_loads_and_the_ablations_change_fz_tsv():
     cfgs = {m: load_config(m) for m in METHODS}
     assert sorted(p.stem for p in CONFIG_DIR.glob("*.toml")) == sorted(METHODS)
-    assert COMPARED == ("smplify-d", "prox-d", "fz-tsv")
+    assert COMPARED == ("fz-tsv", "prox-d", "smplify-d") and set(COMPARED) <= set(METHODS)
     assert list(cfgs["smplify-d"].stages) == ["body", "depth", "refine"]
     assert list(cfgs["prox-d"].stages) == list(cfgs["fz-tsv"].stages) == ["body", "depth", "refine", "scene", "contact"]
     assert all("sdf" not in s.weights for s in cfgs["fz-tsv"].stages.values())

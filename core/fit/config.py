@@ -21,9 +21,10 @@ from .config_schema import MethodConfig, StageConfig, build, validate
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
-# Every method, in the order menus list them; the first three are the ones users compare.
+# Every method: the baselines, the paper's method, its ablations (the order of tables).
 METHODS = ("smplify-d", "prox-d", "fz-tsv", "fz-tsv-no-fz", "fz-tsv-no-tsv", "fz-tsv-no-vm", "fz-tsv-fznet")
-COMPARED = METHODS[:3]
+# The three methods users compare, the paper's first (Compare Methods, the figure, the demo).
+COMPARED = ("fz-tsv", "prox-d", "smplify-d")
 # Older names, kept for scripts: "ours" was the paper's method before it had a descriptive id.
 ALIASES = {"ours": "fz-tsv", "ours-no-fz": "fz-tsv-no-fz", "ours-no-tsv": "fz-tsv-no-tsv",
            "ours-no-vm": "fz-tsv-no-vm", "ours-fznet": "fz-tsv-fznet"}
