@@ -1,6 +1,6 @@
 """The README and docs/ point only at things that exist, and cite nothing outside the repository.
 
-Checked in README.md and every docs/**/*.md (not docs/_readme_snippets/, which are drafts):
+Checked in README.md and every docs/**/*.md:
 * every relative Markdown link or image resolves to a file or folder, relative to the page;
   a ``#anchor`` into a Markdown page names one of its headings (GitHub's anchor rule);
 * every path written in backticks or in a code block that starts with a top-level entry of the
@@ -25,7 +25,7 @@ FORBIDDEN = [re.compile(p, re.I) for p in (r"method-spec", r"contracts\.md", r"b
 
 
 def pages() -> list[Path]:
-    docs = sorted(p for p in (ROOT / "docs").rglob("*.md") if "_readme_snippets" not in p.parts)
+    docs = sorted((ROOT / "docs").rglob("*.md"))
     return [ROOT / "README.md", *docs]
 
 
