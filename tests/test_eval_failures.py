@@ -157,6 +157,7 @@ def test_worst_frames_rerun_leaves_no_stale_image(fake_results, tmp_path):
     assert sorted(p.name for p in img.iterdir()) == [f"01_{rec}_{ds.frames(rec)[0]}.png", "mine.png"]
 
 
+@pytest.mark.slow
 def test_worst_frames_projects_like_the_keypoints(fake_results):
     """The camera the page draws with maps the true BODY_25 points onto the (noise-free) keypoints."""
     from core.evaluation.worst_frames import _frame_inputs, _projected
@@ -172,6 +173,7 @@ def test_worst_frames_projects_like_the_keypoints(fake_results):
     np.testing.assert_allclose(kp[ok, :2], uv[ok], atol=0.05)
 
 
+@pytest.mark.slow
 def test_unknown_worst_method_is_an_error(fake_results):
     ds, _, root = fake_results
     assert main(["eval", "--data", str(ds.root), "--results", str(root), "--no-progress",

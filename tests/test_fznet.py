@@ -109,6 +109,7 @@ def test_tiny_training_loss_falls(tiny_data):
     assert after < 0.8 * before, (before, after)
 
 
+@pytest.mark.slow
 def test_train_command_checkpoint_and_resume(tiny_set, tmp_path):
     from core.freezone.train import TrainOptions, train_fznet
 

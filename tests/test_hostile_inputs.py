@@ -290,6 +290,7 @@ def _edit_json(path, edit):
     path.write_text(json.dumps(doc))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("file,key,value,message", [
     ("Color.json", "camera_mtx", np.zeros((3, 3)).tolist(), "focal lengths"),
     ("IR.json", "camera_mtx", np.zeros((3, 3)).tolist(), "focal lengths"),
@@ -306,6 +307,7 @@ def test_broken_calibration_is_refused_naming_the_file(data, file, key, value, m
     assert e.value.path == str(path)
 
 
+@pytest.mark.slow
 def test_broken_scene_files_are_refused_naming_the_file(data, tmp_path, capsys):
     ds = ProxDataset(data)
     c2w = data / "cam2world" / f"{F.SCENE}.json"
@@ -356,6 +358,7 @@ def test_a_value_that_names_a_frame_is_a_name_and_indices_need_a_hash(base, tmp_
     assert is_done(out, DIGITS, "00001") and not is_done(out, DIGITS, "00003")
 
 
+@pytest.mark.slow
 def test_the_external_engines_frames_go_through_the_same_path(base, tmp_path):
     external = _extension_module("fz_blender_addon.external")
     ExternalRun, fit_command = external.ExternalRun, external.fit_command

@@ -92,6 +92,7 @@ def test_deterministic_by_seed(tmp_path, anny_model):
     assert digest(tmp_path / "a") == digest(tmp_path / "b")
 
 
+@pytest.mark.slow
 def test_manifest_and_layout(ideal_set):
     out, rows = ideal_set
     import csv
@@ -108,6 +109,7 @@ def test_manifest_and_layout(ideal_set):
     assert "chair" in table and "bed" in table
 
 
+@pytest.mark.slow
 def test_refuses_non_empty_output(ideal_set, anny_model):
     out, _ = ideal_set
     with pytest.raises(FZError, match="not empty"):
