@@ -113,18 +113,7 @@ def _child(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901 - o
         body_mod = import_module(f"{H.MODULE}.core.body")
         rig_mod = import_module(f"{H.MODULE}.core.body.rig")
         writer = import_module(f"{H.MODULE}.core.data.writer")
-        captured: dict = {}
-        real_fit_work = tasks.fit_work
-
-        def capturing_fit_work(req):
-            work_fn = real_fit_work(req)
-
-            def w(progress, should_stop):
-                res = work_fn(progress, should_stop)
-                captured[tuple(req.methods)] = res
-                return res
-            return w
-        tasks.fit_work = capturing_fit_work
+        captured = H.capture_fit_work(tasks)
 
         def world_rig(body):
             import torch
@@ -205,11 +194,11 @@ def _child(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901 - o
             uid = body.get("fz_uid")
             # again, from the same fits (no refit): replaced in place
             batch = captured[("fz-tsv",)]
-            tasks.fit_work = lambda req: (lambda progress, should_stop: batch)
+            wrapped, tasks.fit_work = tasks.fit_work, (lambda req: (lambda progress, should_stop: batch))
             try:
                 again = call(bpy.ops.fz.fit_sequence)
             finally:
-                tasks.fit_work = capturing_fit_work
+                tasks.fit_work = wrapped
             seq = [o.name for o in fz_objects("body") if o.get("fz_role") == "sequence"]
             return {"call": res, "again": again, "rig": f, "sequence_bodies": seq, "rigs": len(fz_objects("rig")),
                     "uid_changed": bpy.data.objects[f"fz-tsv {REC}"].get("fz_uid") != uid,

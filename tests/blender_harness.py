@@ -287,6 +287,24 @@ def fact_recorder(facts: dict, out: Path, t_start: float):
 
 # Failure injection: ``patch_attr(owner, attr, replacement)`` returns ``apply()``, which swaps
 # ``owner.attr`` for ``replacement(original)`` and returns the undo.
+def capture_fit_work(tasks) -> dict:
+    """Wrap ``tasks.fit_work`` so every batch it returns is kept: the dict it fills maps the
+    request's methods (a tuple) to the last ``FitBatch`` fitted for them."""
+    captured: dict = {}
+    real_fit_work = tasks.fit_work
+
+    def capturing_fit_work(req):
+        work_fn = real_fit_work(req)
+
+        def w(progress, should_stop):
+            res = work_fn(progress, should_stop)
+            captured[tuple(req.methods)] = res
+            return res
+        return w
+    tasks.fit_work = capturing_fit_work
+    return captured
+
+
 def patch_attr(owner, attr, replacement):
     def apply():
         original = getattr(owner, attr)
@@ -859,18 +877,8 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
         prox = import_module(f"{MODULE}.core.data.prox")
         ds = prox.ProxDataset(data_root)
 
-        captured: dict = {}
-        real_fit_work = tasks.fit_work
-
-        def capturing_fit_work(req):
-            work_fn = real_fit_work(req)
-
-            def w(progress, should_stop):
-                res = work_fn(progress, should_stop)
-                captured[tuple(req.methods)] = res
-                return res
-            return w
-        tasks.fit_work = capturing_fit_work
+        real_fit_work = tasks.fit_work  # the engine's, unwrapped, for the runs driven by hand below
+        captured = capture_fit_work(tasks)
 
         def rig_of_body(body):
             import torch

@@ -19,7 +19,8 @@ ROOT = Path(__file__).resolve().parent.parent
 README_MAX_LINES = 200
 
 # Names of documents that are not in the repository, and issue numbers: never cited.
-FORBIDDEN = [re.compile(p, re.I) for p in (r"method-spec", r"contracts\.md", r"blender-notes",
+# (The names are written in pieces so that this file does not cite them either.)
+FORBIDDEN = [re.compile(p, re.I) for p in ("method" + r"-spec", "contracts" + r"\.md", "blender" + r"-notes",
                                            r"\bissue\s*#\s*\d+", r"(?<![\w/`(,])#\d+\b")]
 # (``#0`` and ``(#0:4)`` are frame selections, written in code or brackets: not issue numbers.)
 
