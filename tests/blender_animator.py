@@ -89,15 +89,7 @@ def _child(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901 - o
         p.results_root = results
 
     def local_vertices(obj):
-        dg = bpy.context.evaluated_depsgraph_get()
-        ev = obj.evaluated_get(dg)
-        me = ev.to_mesh()
-        try:
-            co = np.zeros(len(me.vertices) * 3)
-            me.vertices.foreach_get("co", co)
-        finally:
-            ev.to_mesh_clear()
-        return co.reshape(-1, 3)
+        return H.evaluated_vertices(bpy, obj)
 
     def world_vertices(obj):
         m = np.array(obj.matrix_world)

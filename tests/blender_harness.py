@@ -287,6 +287,18 @@ def fact_recorder(facts: dict, out: Path, t_start: float):
 
 # Failure injection: ``patch_attr(owner, attr, replacement)`` returns ``apply()``, which swaps
 # ``owner.attr`` for ``replacement(original)`` and returns the undo.
+def evaluated_vertices(bpy, obj) -> np.ndarray:
+    """(V, 3) float64 vertices of ``obj`` after its modifiers (the armature), object space."""
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    me = ev.to_mesh()
+    try:
+        co = np.zeros(len(me.vertices) * 3)
+        me.vertices.foreach_get("co", co)
+    finally:
+        ev.to_mesh_clear()
+    return co.reshape(-1, 3)
+
+
 def capture_fit_work(tasks) -> dict:
     """Wrap ``tasks.fit_work`` so every batch it returns is kept: the dict it fills maps the
     request's methods (a tuple) to the last ``FitBatch`` fitted for them."""
@@ -850,16 +862,8 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
         p.results_root = results
 
     def world_vertices(obj):
-        dg = bpy.context.evaluated_depsgraph_get()
-        ev = obj.evaluated_get(dg)
-        me = ev.to_mesh()
-        try:
-            co = np.zeros(len(me.vertices) * 3)
-            me.vertices.foreach_get("co", co)
-        finally:
-            ev.to_mesh_clear()
         m = np.array(obj.matrix_world)
-        return co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+        return evaluated_vertices(bpy, obj) @ m[:3, :3].T + m[:3, 3]
 
     try:
         t0 = time.monotonic()
