@@ -32,18 +32,26 @@ def register(parser) -> None:
 
     parser.add_argument("--data", required=True, help="PROX-layout dataset folder")
     parser.add_argument("--recording", required=True, help="recording name (recordings/<REC>)")
-    parser.add_argument("--frames", default=None,
-                        help="frames (default: all): a frame name; #N (index N of the sorted list, #0 the first) or "
-                             "#start:stop:step; start:stop:step or N also work when no frame is named so; "
-                             "several separated by commas")
+    parser.add_argument("--frames", default=None, help=FRAMES_HELP)
     parser.add_argument("--method", required=True,
                         help=f"one of {', '.join(METHODS)} ('ours' = fz-tsv), or a config .toml path")
     parser.add_argument("--out", required=True, help="output folder of this method")
+    add_fit_options(parser)
+
+
+FRAMES_HELP = ("frames (default: all): a frame name; #N (index N of the sorted list, #0 the first) or "
+               "#start:stop:step; start:stop:step or N also work when no frame is named so; "
+               "several separated by commas")
+
+
+def add_fit_options(parser) -> None:
+    """The options every fitting command shares (``fz fit``, ``fz fit-many``)."""
     g = parser.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="skip frames that are already fitted")
     g.add_argument("--overwrite", action="store_true", help="refit and replace existing results")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config value, e.g. stages.scene.weights.fz=1e5 (repeatable)")
+                        help="override a config value (of every method), e.g. stages.scene.weights.fz=1e5 "
+                             "(repeatable)")
     parser.add_argument("--body-model", default="anny", help="body model: anny (default) or smplx")
     parser.add_argument("--model-path", default=None, help="SMPL-X model file (for --body-model smplx)")
     parser.add_argument("--no-warm-start", action="store_true", help="fit every frame from scratch")

@@ -35,6 +35,7 @@ PROG = "fz fit-many"
 
 
 def register(parser) -> None:
+    from .cli import FRAMES_HELP, add_fit_options
     from .config import METHODS
 
     parser.add_argument("--data", required=True, help="PROX-layout dataset folder")
@@ -42,8 +43,7 @@ def register(parser) -> None:
                         help=f"comma-separated methods: {', '.join(METHODS)} or config .toml paths")
     parser.add_argument("--out", required=True, help="output root: one sub-folder per method (ROOT/<method>)")
     parser.add_argument("--recordings", default=None, help="comma-separated recordings (default: all)")
-    parser.add_argument("--frames", default=None,
-                        help="frames of each recording: 0, start:stop:step or names separated by commas (default: all)")
+    parser.add_argument("--frames", default=None, help=f"{FRAMES_HELP}, in each recording")
     parser.add_argument("--workers", type=int, default=None,
                         help="worker processes of the local cluster (default: one per core; 0: no Dask, this process)")
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="use this running Dask scheduler")
@@ -53,15 +53,7 @@ def register(parser) -> None:
     parser.add_argument("--chunk", type=int, default=0,
                         help="split recordings into tasks of at most N frames (default 0: one task per recording)")
     parser.add_argument("--retries", type=int, default=3, help="times a failed task or a dead worker's task is re-run")
-    g = parser.add_mutually_exclusive_group()
-    g.add_argument("--resume", action="store_true", help="skip frames that are already fitted")
-    g.add_argument("--overwrite", action="store_true", help="refit and replace existing results")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config value of every method, e.g. optim.max_iter=2 (repeatable)")
-    parser.add_argument("--body-model", default="anny", help="body model: anny (default) or smplx")
-    parser.add_argument("--model-path", default=None, help="SMPL-X model file (for --body-model smplx)")
-    parser.add_argument("--no-warm-start", action="store_true", help="fit every frame from scratch")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_fit_options(parser)
 
 
 def _write_run_jsons(job, methods, recordings, model, args) -> None:
