@@ -11,7 +11,6 @@ Everything goes under ``--out`` (default ``out/demo``); a second run reuses what
 from __future__ import annotations
 
 from pathlib import Path
-from types import SimpleNamespace
 
 from .fit.config import COMPARED
 
@@ -22,6 +21,16 @@ def register(p):
     p.add_argument("--seed", type=int, default=7, help="seed of the synthetic demo data (not the tuning seed)")
 
 
+def _command_args(register, argv: list[str]):
+    """The arguments another ``fz`` command would parse from ``argv``, with its own defaults (so
+    a new option of that command needs no change here)."""
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    register(parser)
+    return parser.parse_args(argv)
+
+
 def run(args):
     import dataclasses
     import time
@@ -29,8 +38,9 @@ def run(args):
     from tqdm import tqdm
 
     from .body import load_body_model
-    from .body.show import run_models
+    from .body.show import register_models, run_models
     from .data import ProxDataset
+    from .evaluation.cli import register as register_eval
     from .evaluation.cli import run as run_eval
     from .fit.api import FitRequest, fit_run, open_run
     from .fit.config import canonical_method
@@ -39,7 +49,7 @@ def run(args):
     out = Path(args.out)
     t0 = time.time()
     print("== 1/4 body models ==", flush=True)
-    run_models(SimpleNamespace(out=str(out / "models"), smplx=None))
+    run_models(_command_args(register_models, ["--out", str(out / "models")]))
 
     data = out / "data"
     print(f"== 2/4 synthetic data -> {data} ==", flush=True)
@@ -61,7 +71,8 @@ def run(args):
                     bar.update(1)
 
     print("== 4/4 tables ==", flush=True)
-    run_eval(SimpleNamespace(data=str(data), results=str(out / "results"), out=str(out / "report"), no_progress=True))
+    run_eval(_command_args(register_eval, ["--data", str(data), "--results", str(out / "results"),
+                                           "--out", str(out / "report"), "--no-progress"]))
     print(f"fz demo: done in {time.time() - t0:.0f} s; report in {out / 'report' / 'report.md'}, "
           f"previews in {data / 'previews'}")
     return 0

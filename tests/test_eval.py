@@ -108,3 +108,13 @@ def test_paired_compare_known_differences(tmp_path):
                          capture_output=True, text=True, check=True).stdout
     assert "+3.00 (95 % CI +3.00 .. +3.00), median +3.00, n = 20" in out
     assert "+1.00 (95 % CI +1.00 .. +1.00), median +1.00, n = 20" in out
+
+
+def test_the_demo_hands_fz_eval_every_option_it_has():
+    """``fz demo`` builds the eval's arguments with the eval's own parser (a new option, such as
+    ``--worst``, must not break the demo)."""
+    from core.demo import _command_args
+    from core.evaluation.cli import register
+
+    args = _command_args(register, ["--data", "D", "--results", "R", "--no-progress"])
+    assert args.data == "D" and args.results == "R" and args.worst == 12 and args.no_progress
