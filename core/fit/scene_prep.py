@@ -77,6 +77,16 @@ class ScenePrep:
             self._t[key] = torch.as_tensor(self.normals, dtype=dtype)
         return self._t[key]
 
+    def mesh_raycaster(self) -> RayCaster | None:
+        """A ``RayCaster`` over the scene mesh alone, without the room box (whose walls are a
+        guess, not geometry); built on first use and kept. None for a scene without faces."""
+        if "mesh_raycaster" not in self._t:
+            from ..geometry.raycast import RayCaster
+
+            ok = len(self.faces) > 0
+            self._t["mesh_raycaster"] = RayCaster(self.vertices, self.faces) if ok else None
+        return self._t["mesh_raycaster"]
+
     def inside_bounds(self, point, margin: float = 1.0) -> bool:
         """True when ``point`` (3,) is inside the scene AABB grown by ``margin`` metres."""
         lo, hi = self.bounds

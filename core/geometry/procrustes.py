@@ -67,3 +67,20 @@ def similarity_procrustes_torch(X: torch.Tensor, Y: torch.Tensor):
     if single:
         return s[0], R[0], t[0], Xa[0]
     return s, R, t, Xa
+
+
+def rigid_procrustes(X, Y) -> tuple[np.ndarray, np.ndarray]:
+    """The proper rotation R (3, 3) and translation t (3,) that best map ``X`` (N, 3) onto ``Y``
+    (N, 3) (corresponding rows, N >= 3 not collinear for a unique answer), ``Y ~ X R^T + t``:
+    the Kabsch problem, ``similarity_procrustes`` with the scale held at 1. numpy float64."""
+    X = np.asarray(X, dtype=np.float64)
+    Y = np.asarray(Y, dtype=np.float64)
+    if X.shape != Y.shape or X.ndim != 2 or X.shape[1] != 3 or len(X) == 0:
+        raise ParameterError(f"rigid_procrustes: X and Y must both be (N, 3), got {X.shape}, {Y.shape}")
+    mx, my = X.mean(0), Y.mean(0)
+    U, _, Vt = np.linalg.svd((Y - my).T @ (X - mx))
+    D = np.ones(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[2] = -1.0
+    R = (U * D) @ Vt
+    return R, my - R @ mx
