@@ -180,7 +180,11 @@ class FZ_PT_body(_FZPanel, bpy.types.Panel):
             box.label(text=f"frame {frames[slot]}")
             flags = list(body.get("fz_flags", []))
             if slot < len(flags) and flags[slot]:
-                box.label(text=f"flags: {flags[slot]}", icon="INFO")
+                # a body outside the human range is a warning, the other flags are information
+                bad = "implausible" in flags[slot].split(",")
+                box.label(text=f"flags: {flags[slot]}", icon="ERROR" if bad else "INFO")
+                if bad:
+                    box.label(text="body outside the human range: check this frame")
         else:
             box.label(text="no fit at the current frame")
         col = layout.column(align=True)

@@ -74,7 +74,9 @@ def test_flip_test_on_a_side_view_keeps_the_better_orientation(setup):
     _compute_tsv(ctx, frame, prep, cfg, np.random.default_rng(0))
     p, info = I.initialise(ctx, frame, m.zero_params(1))
     assert info["flip_tested"]
-    assert info["loss"] <= info["flip_loss"] + 1e-9 or info["flipped"]
+    starts = {t["start"]: t["loss"] for t in info["starts"]}
+    assert "sweep turned, straight legs" in starts and info["loss"] == min(starts.values())
+    assert [label for label, _ in info["candidates"]][0] == info["chosen"]
     # the chosen body faces the true way (its forward axis within 90 degrees of the truth)
     from core.body.rotations import axis_angle_to_matrix
 
@@ -128,14 +130,23 @@ def test_nan_in_a_term_is_caught_and_flagged(setup, monkeypatch):
 
 
 def test_init_race_and_warm_start_freeze(setup):
-    """``init.screen_iter``: both starts run a few iterations, the winner runs the whole stage;
-    a warm-started frame with ``warm_start.freeze = [betas]`` keeps the shape exactly."""
+    """``init.screen_iter``: every start runs a few iterations, the ``init.keep`` best run the
+    whole schedule and the lowest final energy wins; a warm-started frame with
+    ``warm_start.freeze = [betas]`` keeps the shape exactly."""
     m, scene, cam, prep, frame, gt = setup
-    cfg = load_config("smplify-d", FAST + ["init.always_flip=true", "init.screen_iter=3"])
+    cfg = load_config("smplify-d", FAST + ["init.always_flip=true", "init.screen_iter=3", "init.keep=2"])
     res = fit_frame(frame, prep, m, cfg)
     assert res.status == "ok" and np.isfinite(res.vertices).all()
-    body = [s for s in res.stages if s["name"] == "body"][0]
-    assert len(body["candidate_losses"]) == 2 and body["losses"][-1] <= max(body["candidate_losses"])
+    hyp = res.diagnostics["hypotheses"]
+    labels = {r["start"] for r in hyp["raced"]}
+    assert {"sweep, straight legs", "sweep turned, straight legs", "sweep, seated legs"} <= labels
+    assert len(hyp["finished"]) == 2
+    losses = {f["start"]: f["loss"] for f in hyp["finished"]}
+    assert losses[hyp["chosen"]] == min(losses.values())
+    assert res.stages[-1]["losses"][-1] == losses[hyp["chosen"]]  # the chosen one's stages are the ones kept
+    # the standing body: the straight-legged start wins, and the fit is close to the truth
+    assert hyp["chosen"].endswith("straight legs")
+    assert v2v(res.vertices, gt["vertices_world"]) < 80.0
     warm = fit_frame(frame, prep, m, load_config("smplify-d", FAST), init=res.torch_params())
     assert warm.timings.get("warm_start") and np.array_equal(warm.params["betas"], res.params["betas"])
 

@@ -22,7 +22,7 @@ from .zone_schedule import PendingZone
 
 log = logging.getLogger(__name__)
 
-REPORTED_FLAGS = ("diverged", "outside_scene", "no_2d", "no_depth", "no_keypoints", "empty_scan", "full_mask")
+REPORTED_FLAGS = ("implausible", "diverged", "outside_scene", "no_2d", "no_depth", "no_keypoints", "empty_scan", "full_mask")
 
 
 @dataclass
@@ -41,7 +41,8 @@ def frame_record(result, method: str, recording: str, frame: str, warm: bool) ->
     """The per-frame metrics JSON of a fit result."""
     return {"method": method, "recording": recording, "frame": frame, "status": result.status,
             "flags": result.flags, "metrics": result.metrics, "timings": result.timings, "warm_started": warm,
-            "body25_world": result.body25.tolist(), "stages": result.stages}
+            "body25_world": result.body25.tolist(), "stages": result.stages,
+            "diagnostics": result.diagnostics}
 
 
 def write_failed(out: Path, recording: str, frame: str, method: str, reason: str, flags,

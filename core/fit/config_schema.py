@@ -48,6 +48,11 @@ class TermsConfig:
     pose_limit_weight: float = field(default=1000.0, metadata=_range(0.0))  # beyond the joint limits
     kp_zero_weight: list[int] = field(default_factory=lambda: [1, 8, 9, 12])  # BODY_25 neck, mid-hip, hips
     min_kp_conf: float = field(default=0.1, metadata=_range(0.0, 1.0))   # keypoints below: ignored
+    # the shape prior's weight grows as the evidence shrinks: x (1 + shape_gain (1 - e)), with e in
+    # [0, 1] the smaller of (cleaned scan points / shape_full_scan) and (confident keypoints / shape_full_keypoints)
+    shape_gain: float = field(default=4.0, metadata=_range(0.0))
+    shape_full_scan: int = field(default=3000, metadata=_range(1))
+    shape_full_keypoints: int = field(default=15, metadata=_range(1, 25))
     # scan <-> body nearest points: "exact" k-d queries per evaluation, or "candidates" (the
     # k nearest found once per outer step, core/fit/correspondences.py)
     nearest: str = field(default="exact", metadata=_range(choices=("exact", "candidates")))
@@ -72,6 +77,48 @@ class TSVConfig:
     step: float = field(default=0.01, metadata=_range(1e-4, 1.0))
     max_points: int = field(default=3000, metadata=_range(0))         # subset for the terms (0: all)
     nearest: str = field(default="exact", metadata=_range(choices=("exact", "candidates")))
+
+
+@dataclass
+class ScanCleanConfig:
+    """Cleaning the body scan before the fit (``scan_clean.py``): which tests run and their scales."""
+
+    use: bool = True
+    scene: bool = True               # drop points the known scene explains (on or behind its surface)
+    flying: bool = True              # drop isolated points (flying pixels)
+    off_body: bool = True            # drop points outside the keypoints' grown 2D box
+    far: bool = True                 # drop points far from the scan's middle
+    noise_a: float = field(default=0.0012, metadata=_range(0.0, 0.1))   # depth noise sigma(z) = a + b (z - 0.4)^2, m
+    noise_b: float = field(default=0.0019, metadata=_range(0.0, 0.1))
+    scene_sigmas: float = field(default=2.5, metadata=_range(0.0, 20.0))
+    scene_min_margin: float = field(default=0.01, metadata=_range(0.0, 0.5))  # metres
+    flying_radius: float = field(default=0.03, metadata=_range(1e-3, 0.5))    # metres
+    flying_fraction: float = field(default=0.1, metadata=_range(0.0, 1.0))
+    bbox_margin: float = field(default=0.15, metadata=_range(0.0, 5.0))       # of the box's larger side
+    bbox_min_px: float = field(default=40.0, metadata=_range(0.0))
+    bbox_min_conf: float = field(default=0.2, metadata=_range(0.0, 1.0))
+    bbox_min_keypoints: int = field(default=4, metadata=_range(1, 25))
+    max_extent: float = field(default=1.3, metadata=_range(0.1, 10.0))        # metres from the median
+    min_kept: int = field(default=50, metadata=_range(0))                     # fewer: keep the raw scan
+
+
+@dataclass
+class PlausibilityConfig:
+    """The human range a fitted body must be in (``plausibility.py``)."""
+
+    use: bool = True
+    max_abs_beta: float = field(default=0.6, metadata=_range(0.0))   # well past the prior's bound of 0.5
+    height_range: list[float] = field(default_factory=lambda: [0.9, 2.2])   # rest height, metres
+    limit_margin: float = field(default=0.35, metadata=_range(0.0))          # radians past a joint limit
+
+
+@dataclass
+class RecoveryConfig:
+    """A warm-started frame that went wrong is fitted from a fresh start as well (``fitting.py``)."""
+
+    use: bool = True
+    max_keypoint_px: float = field(default=40.0, metadata=_range(0.0))  # median 2D error of confident keypoints
+    max_jump: float = field(default=0.25, metadata=_range(0.0))         # mean joint move from the previous fit, m
 
 
 @dataclass
@@ -125,7 +172,14 @@ class InitConfig:
                                 metadata=_range(choices=("upright", "supine", "prone")))
     always_flip: bool = True         # also fit the start turned 180 deg; the first stage picks
     world_up: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
-    screen_iter: int = field(default=0, metadata=_range(0))  # >0: race the starts this many iterations
+    legs: list[str] = field(default_factory=lambda: ["straight", "seated"],
+                            metadata=_range(choices=("straight", "seated")))  # leg templates of the starts
+    kabsch: bool = True              # also start from the rigid fit to the torso keypoints lifted onto the depth
+    kabsch_min_conf: float = field(default=0.3, metadata=_range(0.0, 1.0))
+    kabsch_radius_px: float = field(default=15.0, metadata=_range(1.0))
+    kabsch_behind: float = field(default=0.06, metadata=_range(0.0, 0.5))  # joint centre behind the skin, m
+    screen_iter: int = field(default=10, metadata=_range(0))  # race the starts this many iterations (0: whole stage)
+    keep: int = field(default=2, metadata=_range(1, 16))      # best starts of the race that run the whole schedule
     weights: InitWeights = field(default_factory=InitWeights)
 
 
@@ -171,6 +225,9 @@ class MethodConfig:
     terms: TermsConfig = field(default_factory=TermsConfig)
     visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
     tsv: TSVConfig = field(default_factory=TSVConfig)
+    scan_clean: ScanCleanConfig = field(default_factory=ScanCleanConfig)
+    plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     freezone: FreeZoneConfig = field(default_factory=FreeZoneConfig)
     init: InitConfig = field(default_factory=InitConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)

@@ -21,6 +21,7 @@ from ..geometry.nearest import NearestIndex
 from . import terms as T
 from .config_schema import MethodConfig
 from .correspondences import Correspondences
+from .scan_clean import clean_scan
 from .term_registry import TERMS, Evaluation
 
 if TYPE_CHECKING:
@@ -57,6 +58,16 @@ class FrameContext:
     edges: torch.Tensor
     freezone: FreeZone | None = None
     flags: list = field(default_factory=list)
+    scan_clean: np.ndarray | None = None      # (M, 3) float64 world: the whole cleaned scan (before subsampling)
+    scan_report: dict = field(default_factory=dict)   # ``scan_clean.clean_scan``'s counts
+    shape_gain: float = 1.0   # the shape prior's weight factor from the evidence (``shape_gain``)
+
+
+def shape_gain(n_scan: int, n_keypoints: int, tcfg) -> float:
+    """The shape prior's weight factor, 1 with full evidence up to 1 + ``tcfg.shape_gain`` with
+    none: ``n_scan`` cleaned scan points and ``n_keypoints`` confident keypoints."""
+    e = min(1.0, n_scan / tcfg.shape_full_scan, n_keypoints / tcfg.shape_full_keypoints)
+    return 1.0 + tcfg.shape_gain * (1.0 - max(0.0, e))
 
 
 def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameContext:
@@ -69,8 +80,9 @@ def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameCont
         k[k[:, 2] < tcfg.min_kp_conf, 2] = 0.0
         if (k[:, 2] > 0).sum() >= 2:
             kp = torch.as_tensor(k)
-    scan = np.asarray(frame.scan_world, np.float64).reshape(-1, 3)
-    scan = scan[np.isfinite(scan).all(1)]
+    scan, scan_report = clean_scan(frame.scan_world, prep.camera, prep.mesh_raycaster(),
+                                   kp.numpy() if kp is not None else None, cfg.scan_clean)
+    clean = scan
     n = tcfg.scan_points
     if n and len(scan) > n:
         scan = scan[np.sort(rng.choice(len(scan), n, replace=False))]
@@ -87,7 +99,8 @@ def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameCont
         scan_mean_distance=float(np.linalg.norm(scan - cam_c, axis=1).mean()) if len(scan) else 0.0,
         tsv=None, tsv_index=None, camera_center=torch.as_tensor(cam_c, dtype=torch.float32),
         contact_idx=contact, nonhead=nonhead, faces_np=model.faces.cpu().numpy(),
-        edges=T.unique_edges(model.faces), flags=flags)
+        edges=T.unique_edges(model.faces), flags=flags, scan_clean=clean, scan_report=scan_report,
+        shape_gain=shape_gain(len(clean), int((kp[:, 2] > 0).sum()) if kp is not None else 0, tcfg))
 
 
 class Energy:
@@ -100,6 +113,8 @@ class Energy:
                      "tsv": ctx.tsv is not None, "zone": ctx.freezone is not None}
         self.w = {k: float(v) for k, v in weights.items()
                   if float(v) != 0.0 and all(available[n] for n in TERMS[k].needs)}
+        if "shape" in self.w:
+            self.w["shape"] *= ctx.shape_gain
         self.terms = [t for t in TERMS.values() if t.name in self.w]  # registry order
         self.params = params
         self.tcfg = ctx.cfg.terms

@@ -9,7 +9,9 @@ timings, flags.
 Flags (``FitResult.flags``): the frame's own (``no_keypoints``, ``empty_scan``, ...), the scene's
 (``scene_mesh_holes``), and the fit's: ``no_depth`` (fitted to 2D only), ``no_2d`` (fitted to
 depth only), ``diverged`` (a stage was stopped and its last good parameters kept),
-``outside_scene`` (the body ended more than 1 m outside the scene bounds), ``failed`` (nothing to
+``outside_scene`` (the body ended more than 1 m outside the scene bounds), ``implausible`` (no
+hypothesis ended inside the human range, ``plausibility.py``; the lowest-energy body is kept),
+``recovered`` (a warm-started fit went wrong and a fresh start replaced it), ``failed`` (nothing to
 fit: no keypoints and no scan; the result holds the initial body and must not be trusted).
 """
 from __future__ import annotations
@@ -28,6 +30,7 @@ from . import init as fit_init
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
 from .optimizer import run_stage
+from .plausibility import check_body
 from .zone_schedule import PendingZone, ZoneSchedule
 
 
@@ -41,6 +44,8 @@ class FitResult:
     timings: seconds per stage ('init', stage names, 'prep', 'total') and per term
     ('terms': forward seconds summed over evaluations), evaluation counts.
     flags: see the module docstring. status: 'ok' or 'failed'.
+    diagnostics: what the fit decided on the way: 'scan_clean' (``scan_clean.clean_scan``'s counts),
+    'hypotheses' (the starts tried and their energies), 'plausibility', 'recovered'.
     """
 
     params: dict
@@ -53,6 +58,7 @@ class FitResult:
     flags: list = field(default_factory=list)
     status: str = "ok"
     stages: list = field(default_factory=list)
+    diagnostics: dict = field(default_factory=dict)
 
     def torch_params(self) -> dict:
         """The parameters as (1, n) torch tensors (e.g. to warm-start the next frame)."""
@@ -69,10 +75,11 @@ def _compute_tsv(ctx, frame, prep, cfg, rng):
     from .shadow_volume import truncated_shadow_volume
 
     tc = cfg.tsv
-    if not tc.use or len(frame.scan_world) == 0:
+    scan = ctx.scan_clean if ctx.scan_clean is not None else frame.scan_world
+    if not tc.use or len(scan) == 0:
         return
     try:
-        pts = truncated_shadow_volume(frame.scan_world, prep.camera.center_world, None, None,
+        pts = truncated_shadow_volume(scan, prep.camera.center_world, None, None,
                                       n_points=tc.n_points, max_len=tc.max_len, step=tc.step, rng=rng,
                                       raycaster=prep.raycaster)
     except FitError:
@@ -86,10 +93,11 @@ def _compute_tsv(ctx, frame, prep, cfg, rng):
         ctx.tsv_index = NearestIndex(pts)
 
 
-def _metrics(prep, frame, verts, ipts) -> dict:
+def _metrics(prep, scan, verts, ipts) -> dict:
+    """PM against ``scan`` (the cleaned scan, (M, 3) world), NC / VNC against the scene."""
     from ..metrics import frame_metrics
 
-    scan = np.asarray(frame.scan_world, np.float64).reshape(-1, 3)
+    scan = np.asarray(scan, np.float64).reshape(-1, 3)
     scan = scan[np.isfinite(scan).all(1)]
     m = frame_metrics(pred_vertices=verts, scan_points=scan if len(scan) else None, sdf=prep.sdf_np,
                       internal_points=ipts)
@@ -101,7 +109,7 @@ def _weights_fz(st: StageConfig) -> bool:
 
 
 def _run_stage(ctx, model, cfg: MethodConfig, name: str, st: StageConfig, params, zones, warm, flags,
-               ahead=None, race_iter: int = 0):
+               ahead=None, race_iter: int = 0, freeze: tuple = ()):
     """One stage on ``params`` (modified in place): free zone if weighted (``zones``: the fit's
     ``ZoneSchedule``), energy, L-BFGS. ``ahead``: None or ``"stage"`` (an FZ stage follows: build
     its zone ahead). race_iter > 0: one outer step of that many iterations (the init's candidates racing)."""
@@ -117,7 +125,7 @@ def _run_stage(ctx, model, cfg: MethodConfig, name: str, st: StageConfig, params
             _add(flags, "empty_free_zone")
             ctx.freezone = None
     energy = Energy(ctx, weights, params)
-    frozen = set(cfg.warm_start.freeze) if warm else set()
+    frozen = (set(cfg.warm_start.freeze) if warm else set()) | set(freeze)
     names = [n for n in st.optimise if n in params and n not in frozen]
     default_outer = cfg.warm_start.max_outer if warm else ocfg.max_outer
     max_outer = st.max_outer if st.max_outer is not None else default_outer
@@ -147,6 +155,153 @@ def _record(timings, stages_run, name, rep, energy, seconds, flags):
         timings["terms"][k] = timings["terms"].get(k, 0.0) + v
     stages_run.append({"name": name, "losses": rep.losses, "stopped": rep.stopped,
                        "evaluations": rep.evaluations, "terms": energy.last_terms})
+
+
+def _schedule(ctx, model, cfg, stage_list, params, zones, warm, timings, records, flags, freeze=()) -> float:
+    """Run ``stage_list`` on ``params`` (in place); returns the last stage's final loss (inf
+    when there is no stage)."""
+    loss = float("inf")
+    for pos, (name, st) in enumerate(stage_list):
+        ahead = "stage" if pos + 1 < len(stage_list) and _weights_fz(stage_list[pos + 1][1]) else None
+        rep, energy, dt = _run_stage(ctx, model, cfg, name, st, params, zones, warm, flags, ahead, freeze=freeze)
+        _record(timings, records, name, rep, energy, dt, flags)
+        loss = float(rep.losses[-1]) if rep.losses else float("inf")
+    return loss if np.isfinite(loss) else float("inf")
+
+
+def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidates, zones, warm, flags,
+                    timings, stages_run, diagnostics, freeze: tuple = ()) -> dict:
+    """The schedule from several starts (docs/method.md, section D: hypotheses): every candidate
+    of the init (``[(label, params)]``; none: ``params`` alone) runs ``init.screen_iter``
+    iterations of the first stage (0: the whole stage); the ``init.keep`` lowest run the whole
+    schedule; the one with the lowest final energy (the last stage's, the method's whole
+    energy) among the plausible ones wins (``plausibility.py``). No plausible one: the lowest,
+    flagged ``implausible``. Returns the chosen params; its stage records join ``stages_run``."""
+    if not stage_list:
+        return params
+    icfg = cfg.init
+    starts = candidates if candidates else [("start", params)]
+    name0, st0 = stage_list[0]
+    screen = icfg.screen_iter
+    raced = []
+    if len(starts) > 1:
+        race_t: dict = {"stages": {}, "terms": {}, "evaluations": {}}
+        for label, q in starts:
+            q = {k: v.detach().clone() for k, v in q.items()}
+            fl: list = []
+            rep, energy, dt = _run_stage(ctx, model, cfg, name0, st0, q, zones, warm, fl, race_iter=screen,
+                                         freeze=freeze)
+            _record(race_t, [], "race", rep, energy, dt, fl)
+            loss = float(rep.losses[-1]) if rep.losses else float("inf")
+            raced.append((loss if np.isfinite(loss) else float("inf"), label, q, rep, energy, dt, fl))
+        _merge_timings(timings, race_t)
+        raced.sort(key=lambda t: t[0])
+        kept = raced[: icfg.keep]
+    else:
+        kept = [(float("inf"), starts[0][0], {k: v.detach().clone() for k, v in starts[0][1].items()},
+                 None, None, 0.0, [])]
+    finals = []
+    for loss0, label, q, rep, energy, dt, fl in kept:
+        records: list = []
+        if rep is not None and screen == 0:   # the race ran the whole first stage
+            records.append({"name": name0, "losses": rep.losses, "stopped": rep.stopped,
+                            "evaluations": rep.evaluations, "terms": energy.last_terms})
+            rest = stage_list[1:]
+        else:
+            rest = stage_list
+        loss = _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
+        if not rest:
+            loss = loss0
+        reasons = check_body(model, q, cfg.plausibility)
+        finals.append((loss, label, q, records, fl, reasons))
+    plausible = [f for f in finals if not f[5]]
+    pool = plausible if plausible else finals
+    best = min(pool, key=lambda f: f[0])
+    loss, label, chosen, records, fl, reasons = best
+    for f in fl:
+        _add(flags, f)
+    if reasons:
+        _add(flags, "implausible")
+    stages_run.extend(records)
+    diagnostics["hypotheses"] = {
+        "raced": [{"start": r[1], "loss": r[0]} for r in raced],
+        "finished": [{"start": f[1], "loss": f[0], "implausible": f[5]} for f in finals],
+        "chosen": label}
+    if reasons:
+        diagnostics["plausibility"] = reasons
+    return chosen
+
+
+def _merge_timings(timings: dict, extra: dict) -> None:
+    for k in ("stages", "terms", "evaluations"):
+        for n, v in extra[k].items():
+            timings[k][n] = timings[k].get(n, 0) + v
+
+
+def _went_wrong(ctx, model, params, previous, rcfg) -> list[str]:
+    """Why a warm-started fit looks wrong (empty: it does not): its confident keypoints are
+    off by more than ``max_keypoint_px`` (the median, so a few bad detections do not count), or its joints moved more than
+    ``max_jump`` metres on average from the previous fit (``previous``: its params)."""
+    why = []
+    with torch.no_grad():
+        out = model(**params)
+        if ctx.keypoints is not None:
+            kp = ctx.keypoints
+            ok = kp[:, 2] >= 0.3
+            if int(ok.sum()) >= 3:
+                err = (ctx.camera.project(out.body25[0])[ok] - kp[ok, :2]).norm(dim=-1).median()
+                if float(err) > rcfg.max_keypoint_px:
+                    why.append(f"keypoints {float(err):.0f} px off")
+        prev = model(**previous)
+        jump = (out.joints[0] - prev.joints[0]).norm(dim=-1).mean()
+        if float(jump) > rcfg.max_jump:
+            why.append(f"joints moved {float(jump):.2f} m")
+    return why
+
+
+def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, flags, timings, stages_run,
+             diagnostics) -> dict:
+    """A warm-started fit that went wrong (``_went_wrong``) is fitted from a fresh start too,
+    with the warm frame's frozen parameters (the shape) held at the previous fit's, so that the
+    two final energies compare the pose alone; the lower wins. ``diagnostics['recovery']`` says
+    what happened."""
+    previous = {k: torch.as_tensor(v, dtype=torch.float32).reshape(1, -1) for k, v in init.items() if k in base}
+    for k in base:
+        previous.setdefault(k, base[k])
+    why = _went_wrong(ctx, model, params, previous, cfg.recovery)
+    if not why:
+        return params
+    t0 = time.perf_counter()
+    warm_loss = stages_run[-1]["losses"][-1] if stages_run and stages_run[-1].get("losses") else float("inf")
+    held = tuple(n for n in cfg.warm_start.freeze if n in previous)
+    base_held = {**base, **{n: previous[n].clone() for n in held}}
+    cold, info = fit_init.initialise(ctx, frame, base_held)
+    candidates = info.pop("candidates", [])
+    cold_runs: list = []
+    cold_diag: dict = {}
+    cold_flags: list = []
+    cold = _fit_hypotheses(ctx, model, cfg, cfg.stage_list(False), cold, candidates, zones, False, cold_flags,
+                           timings, cold_runs, cold_diag, freeze=held)
+    cold_loss = cold_runs[-1]["losses"][-1] if cold_runs and cold_runs[-1].get("losses") else float("inf")
+    timings["stages"]["recovery"] = time.perf_counter() - t0
+    took = bool(np.isfinite(cold_loss) and cold_loss < warm_loss)
+    diagnostics["recovery"] = {"why": why, "warm_loss": float(warm_loss), "cold_loss": float(cold_loss),
+                               "recovered": took}
+    if not took:
+        return params
+    stages_run[:] = [s for s in stages_run if s["name"] == "init"] + cold_runs
+    _add(flags, "recovered")
+    for f in ("implausible",):
+        if f in flags and f not in cold_flags:
+            flags.remove(f)
+    for f in cold_flags:
+        _add(flags, f)
+    diagnostics["hypotheses"] = cold_diag.get("hypotheses")
+    if "plausibility" in cold_diag:
+        diagnostics["plausibility"] = cold_diag["plausibility"]
+    else:
+        diagnostics.pop("plausibility", None)
+    return cold
 
 
 def fit_frame(frame, scene_prep, model, config: MethodConfig, init: dict | None = None,
@@ -191,7 +346,8 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
     _compute_tsv(ctx, frame, scene_prep, cfg, rng)
     timings["stages"]["prepare"] = time.perf_counter() - t0
     base = model.zero_params(1)
-    stages_run = []
+    stages_run: list = []
+    diagnostics: dict = {}
     next_zone, zones = None, None
     if ctx.keypoints is None and ctx.scan_index is None:
         _add(flags, "failed")
@@ -226,36 +382,12 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
                 start = model(**params)
             zones.start_first(start.joints[0, 0].numpy(), start.vertices[0])
         candidates = stages_run[-1].pop("candidates", []) if stages_run and stages_run[-1]["name"] == "init" else []
-        if len(candidates) > 1 and stage_list:
-            # the init's candidates (a start and its flip, ...) race on the first stage: each runs
-            # ``init.screen_iter`` L-BFGS iterations of it (0: the whole stage), the lowest energy
-            # wins and runs the whole stage from there
-            name, st = stage_list[0]
-            screen = cfg.init.screen_iter
-            results = []
-            for q in candidates:
-                q = {k: v.detach().clone() for k, v in q.items()}
-                rep, energy, dt = _run_stage(ctx, model, cfg, name, st, q, zones, warm, flags, race_iter=screen)
-                results.append((rep.losses[-1], q, rep, energy, dt))
-            results.sort(key=lambda t: t[0])
-            _, params, rep, energy, dt = results[0]
-            race_seconds = sum(r[4] for r in results)
-            if screen > 0:
-                rep2, energy2, dt2 = _run_stage(ctx, model, cfg, name, st, params, zones, warm, flags)
-                for r in results:  # the race's cost counts for the stage
-                    energy2.evaluations += r[3].evaluations
-                    for k, v in r[3].term_seconds.items():
-                        energy2.term_seconds[k] = energy2.term_seconds.get(k, 0.0) + v
-                rep2.losses = [rep.losses[0]] + rep2.losses
-                rep, energy, race_seconds = rep2, energy2, race_seconds + dt2
-            _record(timings, stages_run, name, rep, energy, race_seconds, flags)
-            stages_run[-1]["candidate_losses"] = [r[0] for r in results]
-            stage_list = stage_list[1:]
         try:
-            for pos, (name, st) in enumerate(stage_list):
-                ahead = "stage" if pos + 1 < len(stage_list) and _weights_fz(stage_list[pos + 1][1]) else None
-                rep, energy, dt = _run_stage(ctx, model, cfg, name, st, params, zones, warm, flags, ahead)
-                _record(timings, stages_run, name, rep, energy, dt, flags)
+            params = _fit_hypotheses(ctx, model, cfg, stage_list, params, candidates, zones, warm, flags,
+                                     timings, stages_run, diagnostics)
+            if warm and cfg.recovery.use and stage_list:
+                params = _recover(ctx, frame, model, cfg, base, params, init, zones, flags, timings,
+                                  stages_run, diagnostics)
         finally:
             zones.close()
     with torch.no_grad():
@@ -279,7 +411,8 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
                 and any(_weights_fz(st) for _, st in cfg.stage_list(warm=True))):
             next_zone = zones.build_next(next_frame, out.joints[0, 0].numpy(), verts)
         if result.status == "ok":
-            result.metrics = _metrics(scene_prep, frame, result.vertices, result.internal_points)
+            result.metrics = _metrics(scene_prep, ctx.scan_clean, result.vertices, result.internal_points)
     timings["total"] = time.perf_counter() - t_start
     result.timings = timings
+    result.diagnostics = {"scan_clean": ctx.scan_report, **diagnostics}
     return result, next_zone

@@ -1,18 +1,18 @@
-"""Initial global orientation and translation (docs/method.md, section D: the initialisation).
+"""The starts of a cold frame: orientations, placements and leg templates (docs/method.md,
+section D: initialisation and hypotheses).
 
-The body starts upright (canonical +y -> world up) facing the camera horizontally, its root at the
-depth target (the TSV mean for ours, the scan mean for PROX-D / SMPLify-D, or, without a scan, a
-point on the ray through the 2D torso at a depth guessed from the shoulder width). Orientation
-and translation are then fitted to the 2D shoulders and hips with a prior pulling the root's
-camera depth to the target's. The start heading: with ``init.yaw_sweep_deg`` > 0, the best of a
-coarse sweep of headings about the vertical (one forward pass each; the reference starts facing the
-camera only, which cannot reach side views); else facing the camera. When the 2D shoulders are
-closer than the flip threshold (a body seen from the side), the start turned 180 degrees is
-fitted as well (the flip test) and the lower loss wins.
+Headings: the body upright (canonical +y -> world up) facing the camera horizontally, or lying
+on its back, turned about the vertical by a coarse sweep (one forward pass each, scored on the
+2D torso and face keypoints); the best of the sweep and that start turned 180 degrees (2D cannot
+tell a body from its mirror turned about the vertical). Placement: the root at the depth target
+(the TSV mean for ours, the scan mean for PROX-D / SMPLify-D, or, without a scan, a point on the
+ray through the 2D torso at a depth guessed from the shoulder width), or, from the Kabsch start,
+where the rigid fit of the torso joints to the torso keypoints lifted onto the depth puts it.
+Leg templates: straight and seated. Each start's orientation and translation are fitted to the
+2D shoulders and hips with a prior pulling the root's camera depth to its target; the fitting
+code races them (``fitting.py``).
 """
 from __future__ import annotations
-
-from typing import cast
 
 import numpy as np
 import torch
@@ -141,8 +141,81 @@ def _fit_orient(ctx, p, target, icfg, ocfg):
     return p, rep.losses[-1], rep
 
 
+# Leg templates of the starts (body_pose rotations, radians, canonical axes: +x on a knee flexes
+# it, -x on a hip brings the thigh forward): straight (standing or lying) and seated.
+LEG_TEMPLATES = {
+    "straight": {},
+    "seated": {"left_hip": (-1.5, 0.0, 0.0), "right_hip": (-1.5, 0.0, 0.0),
+               "left_knee": (1.5, 0.0, 0.0), "right_knee": (1.5, 0.0, 0.0)},
+}
+
+
+def with_legs(model, base: dict, legs: str) -> dict:
+    """``base`` (dict of (1, n) tensors) with the leg template ``legs`` in its body_pose."""
+    template = LEG_TEMPLATES.get(legs)
+    if template is None:
+        from ..errors import ParameterError
+
+        raise ParameterError(f"init.legs: unknown leg template '{legs}' ({', '.join(LEG_TEMPLATES)})")
+    p = {k: v.detach().clone() for k, v in base.items()}
+    names = list(model.body_joint_names)
+    for joint, aa in template.items():
+        if joint in names:
+            i = names.index(joint)
+            p["body_pose"][0, 3 * i:3 * i + 3] = torch.tensor(aa)
+    return p
+
+
+def lift_keypoints(ctx, joints, min_conf: float, radius_px: float, min_points: int = 5,
+                   behind: float = 0.0) -> dict:
+    """Keypoints lifted onto the depth: {BODY_25 index: (3,) world point} for the confident
+    ``joints`` with at least ``min_points`` cleaned scan points within ``radius_px`` of them in
+    the image, at their median camera depth plus ``behind`` metres (a joint lies behind the skin)."""
+    scan = ctx.scan_clean
+    if ctx.keypoints is None or scan is None or len(scan) < min_points:
+        return {}
+    cam = ctx.camera
+    pc = cam.to_cam_np(scan)
+    uv, z = cam.project_cam_np(pc)
+    kp = ctx.keypoints.numpy()
+    out = {}
+    for j in joints:
+        if kp[j, 2] < min_conf:
+            continue
+        near = np.linalg.norm(uv - kp[j, :2], axis=1) < radius_px
+        if near.sum() < min_points:
+            continue
+        zj = float(np.median(z[near])) + behind
+        p_cam = np.array([(kp[j, 0] - cam.cx) / cam.fx * zj, (kp[j, 1] - cam.cy) / cam.fy * zj, zj])
+        out[j] = cam.to_world_np(p_cam[None])[0]
+    return out
+
+
+def kabsch_start(ctx, base: dict, icfg) -> tuple[np.ndarray, np.ndarray] | None:
+    """(R (3, 3) canonical -> world, root (3,) world) of the rigid fit of the body's torso
+    joints to the torso keypoints lifted onto the depth, or None when fewer than three (with a
+    shoulder and a hip) can be lifted."""
+    from ..geometry.procrustes import rigid_procrustes
+
+    lifted = lift_keypoints(ctx, TORSO, icfg.kabsch_min_conf, icfg.kabsch_radius_px, behind=icfg.kabsch_behind)
+    if len(lifted) < 3 or not any(j in lifted for j in SHOULDERS) or not any(j in lifted for j in HIPS):
+        return None
+    idx = sorted(lifted)
+    with torch.no_grad():
+        rest = ctx.model(**{**base, "global_orient": torch.zeros(1, 3), "transl": torch.zeros(1, 3)})
+    X = rest.body25[0, idx].numpy().astype(np.float64)
+    R, t = rigid_procrustes(X, np.stack([lifted[j] for j in idx]))
+    root = R @ rest.joints[0, 0].numpy().astype(np.float64) + t
+    return R, root
+
+
 def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
-    """Initial parameters (dict of (1, n) tensors) and an info dict (target, flip test, reports)."""
+    """Initial parameters (dict of (1, n) tensors) and an info dict (target, starts, reports).
+
+    info['candidates']: the fitted starts (params), best torso + face loss first: every leg
+    template (``init.legs``) from the best heading of the sweep and, with the flip test, from
+    that heading turned 180 degrees, and from the rigid fit to the lifted torso keypoints
+    (``init.kabsch``). The fit races them on its first stage (``fitting.py``)."""
     icfg, ocfg = ctx.cfg.init, ctx.cfg.optim
     up = np.asarray(icfg.world_up, np.float64)
     target = depth_target(ctx, frame, icfg.depth_target)
@@ -179,25 +252,31 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     # are close (as in the reference), or always with ``init.always_flip`` (2D cannot tell a body from its
     # mirror turned about the vertical; the first stage, with every keypoint, decides)
     flip = close or icfg.always_flip
-    starts = [(R_start, yaw)] + ([(turn_about(R_start, up, np.pi), yaw + 180.0)] if flip else [])
-    tried, fitted = [], []
-    best: tuple[dict, float, float] | None = None   # (params, loss, yaw_deg) of the best start
-    seconds, evals = 0.0, 0
-    for Rs, y in starts:
-        q = _init_params(ctx.model, Rs, target, base)
-        q, _, rep_q = _fit_orient(ctx, q, target, icfg, ocfg)
-        with torch.no_grad():  # choose on torso + face: the face tells a side view's facing
-            loss_q = float(_torso_loss(ctx, q, target, icfg, select)())
-        seconds += rep_q.seconds
-        evals += rep_q.evaluations
-        tried.append({"yaw_deg": float(y), "loss": loss_q})
-        fitted.append((loss_q, q))
-        if best is None or loss_q < best[1]:
-            best = (q, loss_q, y)
-    p, loss, chosen = cast(tuple[dict, float, float], best)   # set: ``starts`` is never empty
-    info.update(fitted=True, loss=loss, evaluations=evals, seconds=seconds, flip_tested=close, starts=tried,
-                chosen_yaw_deg=float(chosen), flipped=bool(close and chosen != yaw))
+    headings = [(R_start, yaw, target, "sweep")]
     if flip:
-        info["flip_loss"] = [t["loss"] for t in tried if t["yaw_deg"] != chosen][0]
-    info["candidates"] = [q for _, q in sorted(fitted, key=lambda t: t[0])]
+        headings.append((turn_about(R_start, up, np.pi), yaw + 180.0, target, "sweep turned"))
+    if icfg.kabsch:
+        k = kabsch_start(ctx, base, icfg)
+        if k is not None:
+            headings.append((k[0], float("nan"), k[1], "kabsch"))
+            info["kabsch_root"] = k[1].tolist()
+    tried, fitted = [], []
+    seconds, evals = 0.0, 0
+    for legs in icfg.legs:
+        base_l = with_legs(ctx.model, base, legs)
+        for Rs, y, tgt, how in headings:
+            q = _init_params(ctx.model, Rs, tgt, base_l)
+            q, _, rep_q = _fit_orient(ctx, q, tgt, icfg, ocfg)
+            with torch.no_grad():  # choose on torso + face: the face tells a side view's facing
+                loss_q = float(_torso_loss(ctx, q, tgt, icfg, select)())
+            seconds += rep_q.seconds
+            evals += rep_q.evaluations
+            label = f"{how}, {legs} legs"
+            tried.append({"start": label, "yaw_deg": float(y), "loss": loss_q})
+            fitted.append((loss_q, label, q))
+    fitted.sort(key=lambda t: t[0])
+    loss, chosen, p = fitted[0]
+    info.update(fitted=True, loss=loss, evaluations=evals, seconds=seconds, flip_tested=close, starts=tried,
+                chosen=chosen, flipped=bool("turned" in chosen))
+    info["candidates"] = [(label, q) for _, label, q in fitted]
     return p, info

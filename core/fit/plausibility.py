@@ -1,0 +1,47 @@
+"""Is a fitted body a plausible human? (docs/method.md, section D: plausible bodies).
+
+A fit that fights its data ends with a shape pushed to the bound of the body model's range, a
+body taller or shorter than people are, or joints bent past their limits. ``check_body`` names
+each such finding; the fit then takes its next hypothesis, and a body that no hypothesis makes
+plausible is written with the flag ``implausible``, never silently.
+
+The range is the body model's, narrowed by ``[plausibility]`` (``PlausibilityConfig``):
+betas within ``max_abs_beta`` (Anny's phenotypes are betas + 0.5 in [0, 1], so 0.5 is the
+bound), the rest height (the body's vertical extent with zero pose) within ``height_range``
+metres, and no joint angle beyond its limit by more than ``limit_margin`` radians.
+"""
+from __future__ import annotations
+
+import torch
+
+from .config_schema import PlausibilityConfig
+
+
+def rest_height(model, betas: torch.Tensor) -> float:
+    """Metres: the vertical (canonical +y) extent of the body ``betas`` (1, n) with zero pose."""
+    with torch.no_grad():
+        v = model(betas=betas.reshape(1, -1)).vertices[0]
+    return float(v[:, 1].max() - v[:, 1].min())
+
+
+def check_body(model, params: dict, cfg: PlausibilityConfig) -> list[str]:
+    """The reasons (empty: plausible) why the body of ``params`` ((1, n) tensors) is outside the
+    configured human range, each one line naming the quantity and the range."""
+    if not cfg.use:
+        return []
+    reasons = []
+    betas = params["betas"].detach().reshape(-1)
+    worst = float(betas.abs().max()) if len(betas) else 0.0
+    if worst > cfg.max_abs_beta:
+        reasons.append(f"shape at the model's bound (|beta| {worst:.3f} > {cfg.max_abs_beta})")
+    h = rest_height(model, params["betas"].detach())
+    lo, hi = cfg.height_range
+    if not lo <= h <= hi:
+        reasons.append(f"height {h:.2f} m outside {lo}-{hi} m")
+    limits = model.joint_limits()   # (J, 3, 2) radians or empty
+    if limits is not None and len(limits):
+        pose = params["body_pose"].detach().reshape(-1, 3)[: len(limits)]
+        over = torch.maximum(limits[..., 0] - pose, pose - limits[..., 1]).max()
+        if float(over) > cfg.limit_margin:
+            reasons.append(f"a joint {float(over):.2f} rad past its limit (> {cfg.limit_margin})")
+    return reasons
