@@ -26,7 +26,7 @@ def load_body_model(name: str = "anny", progress=None, **kwargs) -> BodyModel:
     elif name == "smplx":
         from .smplx_model import SMPLXBody
 
-        model = SMPLXBody(**kwargs)
+        model = SMPLXBody(progress=progress, **kwargs)
     else:
         raise ParameterError(f"unknown body model '{name}'; choose one of {', '.join(BODY_MODELS)}")
     model.eval()

@@ -39,6 +39,9 @@ BODY25_NAMES = [
 
 # Vertex-set names every model provides in ``BodyModel.parts``.
 PART_NAMES = ("legs", "hands", "gluteus", "back", "thighs", "feet", "head")
+# Model-specific parameters of SMPL-X's hands and face that a fit may optimise when asked (a
+# stage's ``optimise``); zero = rest (SMPL-X's mean relaxed hand, a neutral face).
+HAND_FACE_PARAMETERS = ("left_hand_pose", "right_hand_pose", "jaw_pose", "expression")
 # Parts PROX-D uses for contact.
 CONTACT_PARTS = ("legs", "hands", "gluteus", "back", "thighs")
 
@@ -71,6 +74,8 @@ class BodyModel(torch.nn.Module):
         parts: dict part name -> (K,) int64 vertex indices, for every name in ``PART_NAMES``.
         volume_pairs: (P, 2) int64 front / back vertex pairs the internal points interpolate
             (``volume_points.py``).
+        shape_bound: |betas| beyond this is penalised steeply by the fit's shape term (Anny:
+            0.5, the edge of its phenotype range; SMPL-X: 3 standard deviations).
     """
 
     # set by every subclass (``faces`` and ``volume_pairs`` as buffers); declared, not assigned,
@@ -82,6 +87,7 @@ class BodyModel(torch.nn.Module):
     name: str = "abstract"
     num_betas: int = 0
     num_vertices: int = 0
+    shape_bound: float = 0.5
     body_joint_names: list[str] = []
     joint_names: list[str] = []
 

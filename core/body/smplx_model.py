@@ -348,6 +348,8 @@ class SMPLXBody(BodyModel):
             pose is added to the hand parameters, so zero hand parameters give relaxed hands.
         body_segments_dir: optional PROX ``body_segments`` folder; its vertex sets replace the
             skinning-derived ``parts`` they cover (``part_sources`` says which came from where).
+        progress: optional ``progress(msg)``, told when the volume pairs are computed (first
+            use of a model file; then they come from the user's cache).
 
     Parameters of ``forward`` (all optional, zeros by default; ``param_shapes`` lists them):
     ``global_orient`` (B, 3), ``transl`` (B, 3), ``body_pose`` (B, 63), ``betas``
@@ -356,6 +358,7 @@ class SMPLXBody(BodyModel):
     """
 
     name = "smplx"
+    shape_bound = 3.0  # betas are in standard deviations of the shape space
 
     # buffers (``_register_arrays``), declared for the type checker
     v_template: torch.Tensor
@@ -370,7 +373,7 @@ class SMPLXBody(BodyModel):
 
     def __init__(self, model_path, gender: str = "neutral", num_betas: int = 10,
                  num_expression: int = 10, use_pca: bool = False, num_pca_comps: int = 12,
-                 flat_hand_mean: bool = False, body_segments_dir=None):
+                 flat_hand_mean: bool = False, body_segments_dir=None, progress=None):
         super().__init__()
         self.gender = _check_gender(gender)
         self.model_file = resolve_model_file(model_path, self.gender)
@@ -388,7 +391,8 @@ class SMPLXBody(BodyModel):
         self._register_arrays(arrays, n_shape)
         self.parts, self.part_sources = self._build_parts(arrays, body_segments_dir)
         self.num_vertices = NUM_VERTICES
-        pairs = cached_volume_pairs(arrays["v_template"], arrays["f"], f"smplx_{self.gender}")
+        pairs = cached_volume_pairs(arrays["v_template"], arrays["f"], f"smplx_{self.gender}",
+                                    progress=progress)
         self.register_buffer("volume_pairs", torch.as_tensor(pairs, dtype=torch.long), persistent=False)
 
     # -- construction helpers ------------------------------------------------------------------

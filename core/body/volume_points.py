@@ -96,10 +96,13 @@ def internal_points(vertices: torch.Tensor, pairs: torch.Tensor, n_interp: int =
     return pts.reshape(vertices.shape[0], -1, 3)
 
 
-def cached_volume_pairs(vertices: np.ndarray, faces: np.ndarray, tag: str) -> np.ndarray:
+def cached_volume_pairs(vertices: np.ndarray, faces: np.ndarray, tag: str, progress=None) -> np.ndarray:
     """Interpolation pairs for a template that ships none (e.g. the user's SMPL-X file),
-    computed once and cached in the engine's cache folder, keyed by a hash of the template."""
+    computed once and cached in the engine's cache folder (``core/paths.py``: the user's cache,
+    never the repository or the extension, since they derive from a licensed model), keyed by a
+    hash of the template. ``progress(msg)`` is told when they are computed (a few seconds)."""
     import hashlib
+    import time
 
     from .. import paths
 
@@ -107,7 +110,12 @@ def cached_volume_pairs(vertices: np.ndarray, faces: np.ndarray, tag: str) -> np
     path = paths.cache_dir() / "volume_pairs" / f"{tag}_{h}.npy"
     if path.exists():
         return np.load(path)
+    if progress:
+        progress(f"computing the volume pairs of {tag} (first use, a few seconds); cached in {path.parent}")
+    t0 = time.perf_counter()
     pairs = compute_interpolation_pairs(vertices, faces)
+    if progress:
+        progress(f"{len(pairs)} volume pairs of {tag} computed in {time.perf_counter() - t0:.0f} s")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npy")
     np.save(tmp, pairs)

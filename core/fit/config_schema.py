@@ -22,7 +22,12 @@ from dataclasses import dataclass, field
 
 from ..errors import ParameterError
 
-PARAMETERS = ("global_orient", "transl", "body_pose", "betas")  # what a stage may optimise
+PARAMETERS = ("global_orient", "transl", "body_pose", "betas")  # what a stage optimises by default
+# SMPL-X's hands and face are held at rest unless a stage lists them in ``optimise`` (a body
+# model without them ignores them). The same names as ``core.body.base.HAND_FACE_PARAMETERS``,
+# written out so that this module needs only the standard library (a test checks they agree).
+HAND_FACE_PARAMETERS = ("left_hand_pose", "right_hand_pose", "jaw_pose", "expression")
+OPTIMISABLE = PARAMETERS + HAND_FACE_PARAMETERS  # what a stage may optimise
 
 
 def _range(lo=None, hi=None, choices=None) -> dict:
@@ -149,14 +154,14 @@ class WarmStartConfig:
     stages: list[str] | None = None   # stage names (None: all)
     max_outer: int = field(default=2, metadata=_range(1))
     max_gap: int = field(default=10, metadata=_range(1))        # frames; further apart: cold start
-    freeze: list[str] = field(default_factory=lambda: ["betas"], metadata=_range(choices=PARAMETERS))
+    freeze: list[str] = field(default_factory=lambda: ["betas"], metadata=_range(choices=OPTIMISABLE))
 
 
 @dataclass
 class StageConfig:
     """One named stage: the parameters it optimises and the weights of its terms."""
 
-    optimise: list[str] = field(default_factory=lambda: list(PARAMETERS), metadata=_range(choices=PARAMETERS))
+    optimise: list[str] = field(default_factory=lambda: list(PARAMETERS), metadata=_range(choices=OPTIMISABLE))
     weights: dict[str, float] = field(default_factory=dict)    # term name -> weight (0: off)
     max_iter: int | None = field(default=None, metadata=_range(1))   # None: optim.max_iter
     max_outer: int | None = field(default=None, metadata=_range(1))  # None: optim's / warm_start's

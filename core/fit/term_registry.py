@@ -21,6 +21,7 @@ from typing import Any, Callable, Protocol, cast
 
 import torch
 
+from ..body.base import HAND_FACE_PARAMETERS
 from . import terms as T
 from .correspondences import Correspondences
 
@@ -119,7 +120,12 @@ def _bending(ev: Evaluation):
 
 @register_term("shape")
 def _shape(ev: Evaluation):
-    return T.shape_term(ev.params["betas"])
+    return T.shape_term(ev.params["betas"], bound=ev.ctx.model.shape_bound)
+
+
+@register_term("hands_face")
+def _hands_face(ev: Evaluation):
+    return T.hands_face_term(ev.params, HAND_FACE_PARAMETERS)
 
 
 @register_term("s2m", needs=("scan",), visibility=True)

@@ -95,6 +95,17 @@ def shape_term(betas: torch.Tensor, bound: float = 0.5, bound_weight: float = 10
     return (betas.pow(2).sum(-1) + bound_weight * torch.relu(betas.abs() - bound).pow(2).sum(-1)).mean()
 
 
+def hands_face_term(params: dict, names) -> torch.Tensor:
+    """Pull of SMPL-X's hands, jaw and expression towards rest (zero: the model file's mean
+    hand, a neutral face), rad^2 / coefficient^2: the sum over ``names`` (those in ``params``)
+    of the mean square of each parameter's (1, n) values. 0 when ``params`` has none of them."""
+    total = params["betas"].new_zeros(())
+    for name in names:
+        if name in params and params[name].numel():
+            total = total + params[name].pow(2).mean()
+    return total
+
+
 def sdf_penetration(vertices: torch.Tensor, sdf_lookup) -> torch.Tensor:
     """PROX-D penetration, metres: mean over body vertices (V, 3) of |sdf| where sdf < 0
     (``sdf_lookup``: (V, 3) -> (V,) trilinear scene SDF)."""
