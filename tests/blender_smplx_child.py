@@ -99,6 +99,27 @@ def _child(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901 - o
             keys = sorted(np.load(npz).files) if npz else []
             return {"call": res, "files": files, "fbx_import": imported,
                     "fbx_bones": sorted(b.name for b in arms[0].data.bones) if arms else [], "npz_keys": keys}
+
+        @step("external")
+        def _():
+            # the same Fit Body through the preferences' external engine (this interpreter as
+            # the engine: ``fz fit --body-model smplx --model-path ...`` in a child process)
+            batch = import_module(f"{H.MODULE}.core.fit.batch")
+            in_process, real = [], batch.fit_recording
+            batch.fit_recording = lambda *a, **k: (in_process.append(1), real(*a, **k))[1]
+            prefs.external_python = sys.executable
+            p.results_root = str(work / "results_external")
+            try:
+                res = call(bpy.ops.fz.fit_body)
+            finally:
+                batch.fit_recording = real
+                prefs.external_python = ""
+            body = bpy.context.view_layer.objects.active
+            run = json.loads((work / "results_external" / "fz-tsv" / "run.json").read_text())
+            pkl = writer.read_fit(writer.fit_paths(work / "results_external" / "fz-tsv", REC, FR[0])["pkl"].parent)
+            return {"call": res, "in_process_calls": len(in_process), "model": body.get("fz_body_model"),
+                    "bone_names": [b.name for b in body.parent.data.bones], "run_body_model": run["body_model"],
+                    "pkl_model": str(pkl["body_model"]), "hand_shape": list(np.shape(pkl["left_hand_pose"]))}
     except Exception:
         facts["errors"]["child"] = traceback.format_exc()
     finally:

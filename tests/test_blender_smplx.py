@@ -96,3 +96,12 @@ def test_batch_fit_with_smplx(fixture, tmp_path):
     assert np.isfinite(fit["left_hand_pose"]).all() and fit["expression"].shape == (1, 10)
     assert json.loads((out / "run.json").read_text())["body_model"]["num_vertices"] == NUM_VERTICES
     assert (out / "blender" / f"{rec}.blend").stat().st_size > 10_000
+
+
+def test_fit_body_with_smplx_in_the_external_engine(facts):
+    e = facts["external"]
+    assert e["call"]["error"] is None, e
+    assert e["in_process_calls"] == 0  # the fit ran in the child, not in Blender
+    assert e["model"] == "smplx" and sorted(e["bone_names"]) == sorted(SKELETON_NAMES)
+    assert e["run_body_model"]["name"] == "smplx" and e["run_body_model"]["num_vertices"] == NUM_VERTICES
+    assert e["pkl_model"] == "smplx" and e["hand_shape"] == [1, 45]
