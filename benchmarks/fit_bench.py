@@ -1,6 +1,7 @@
 """``fz bench``: where the fitting time goes, measured on this machine.
 
     fz bench [--data DIR] [--recordings A,B] [--frames 3] [--methods smplify-d,prox-d,fz-tsv]
+             [--body-model smplx [--model-path SMPLX_NEUTRAL.npz]]
              [--variant NAME[@METHODS]=KEY=VALUE;KEY=VALUE ...] [--variant-methods fz-tsv]
              [--fz-dims 32,48,64,96] [--scan-points 500,1000,2000,4000] [--out out/bench]
 
@@ -11,6 +12,10 @@ What it measures, all in one run on the same frames:
   term (forward passes; the rest of a stage is the backward pass and L-BFGS), evaluations per
   stage, the process's peak memory during the method's fits, and, when the data has ground
   truth, V2V and JPE. Methods run in turn on each frame, so machine noise hits them alike.
+* **SMPL-X** (``--body-model smplx``): every method also with SMPL-X (10,475 vertices), next to
+  Anny on the same frames, labelled ``METHOD (smplx)``; the model file is ``--model-path`` or,
+  without one, the tests' synthetic SMPL-X file (``tests/smplx_synthetic.py``: SMPL-X's vertex,
+  face and joint counts, a tube body instead of SMPL-X's surface), written into OUT.
 * **variants** (``--variant``): the same methods with config overrides, e.g. the engine before
   an optimisation, for a before/after table of time and accuracy in the same run.
 * **free zone**: the geometric zone and FZNet (shipped weights) on one frame, and the growth of
@@ -47,6 +52,10 @@ def register(parser) -> None:
     parser.add_argument("--scan-points", default="500,1000,2000,4000",
                         help="scan points used by the depth terms, for the scaling table ('' to skip)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override for every method")
+    parser.add_argument("--body-model", default="anny", choices=("anny", "smplx"),
+                        help="smplx: fit every method with SMPL-X too, next to Anny (default: Anny only)")
+    parser.add_argument("--model-path", default=None,
+                        help="SMPL-X model file or folder (default: the tests' synthetic SMPL-X file, same sizes)")
     parser.add_argument("--out", default="out/bench", help="report folder")
 
 
@@ -112,15 +121,35 @@ def _pick_recordings(ds, spec: str | None) -> list[str]:
 
 
 def _accuracy(res, gt) -> dict:
+    """V2V (only against ground truth of the same body model's mesh) and JPE (BODY_25), mm."""
     if gt is None:
         return {}
     from core.metrics import jpe, v2v
 
-    return {"v2v": v2v(res.vertices, gt["vertices_world"]), "jpe": jpe(res.body25, gt["body25_world"])}
+    out = {"jpe": jpe(res.body25, gt["body25_world"])}
+    if len(res.vertices) == len(gt["vertices_world"]):
+        out["v2v"] = v2v(res.vertices, gt["vertices_world"])
+    return out
 
 
-def run_fits(ds, recordings, n_frames, runs, model, progress=print) -> dict:
+def smplx_model(path: str | None, out: Path, progress=print):
+    """The SMPL-X model to time: ``path``, or the tests' synthetic file (written into ``out``)."""
+    from core.body import load_body_model
+
+    if path is None:
+        sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+        from smplx_synthetic import write_synthetic_smplx
+
+        path = str(write_synthetic_smplx(out / "smplx_synthetic" / "SMPLX_NEUTRAL.npz"))
+        progress(f"fz bench: SMPL-X: the tests' synthetic model file {path} (SMPL-X's sizes, not its surface)")
+    t0 = time.perf_counter()
+    model = load_body_model("smplx", progress=progress, model_path=path)
+    return model, path, time.perf_counter() - t0
+
+
+def run_fits(ds, recordings, n_frames, runs, model, progress=print, models: dict | None = None) -> dict:
     """Fit every (label, config) of ``runs`` on the frames; methods in turn on each frame.
+    ``models``: label -> body model for the runs that do not fit ``model``.
 
     Returns label -> {"cold": [records], "warm": [records], "peak_mb": float}; a record has
     total, stages, terms, evaluations and the accuracy (when there is ground truth)."""
@@ -139,7 +168,8 @@ def run_fits(ds, recordings, n_frames, runs, model, progress=print) -> dict:
             for label, cfg in runs:
                 reset_peak_memory()
                 # as ``fit_recording`` does: the next frame's first free zone is built ahead
-                res, next_zone = fit_frame_in_sequence(frame, prep, model, cfg, init=prev[label], next_frame=nxt,
+                res, next_zone = fit_frame_in_sequence(frame, prep, (models or {}).get(label, model), cfg,
+                                                       init=prev[label], next_frame=nxt,
                                                        zone=zone[label] if prev[label] is not None else None)
                 # a zone still being built ahead must not run on into the next method's fit: wait for
                 # it here and count the wait as this fit's (a sequence would wait at the next frame)
@@ -275,6 +305,12 @@ def write_report(out: Path, info: dict) -> None:
          f"({info['machine']['fit_threads']} thread(s) per fit), load average at start {info['load_start']}, "
          f"at end {info['load_end']}. Data: `{info['data']}`, recordings {', '.join(info['recordings'])}, "
          f"{info['frames']} frame(s) each (the first cold, the rest warm-started). Medians over frames.", ""]
+    bm = info.get("body_models", {})
+    if "smplx" in bm:
+        a, x = bm["anny"], bm["smplx"]
+        L += [f"Body models: Anny {a['vertices']} vertices, {a['faces']} faces; SMPL-X (`METHOD (smplx)`) "
+              f"{x['vertices']} vertices, {x['faces']} faces, {x['volume_pairs']} volume pairs, from `{x['file']}` "
+              f"(loaded in {x['load_s']:.1f} s). V2V only where the ground truth has the fitted model's vertices.", ""]
     S = info["summary"]
     L += ["## Per-frame time by method", "",
           "| method | cold s/frame | warm s/frame | evaluations cold | evaluations warm | peak memory MiB | V2V mm | JPE mm |",
@@ -420,17 +456,25 @@ def run(args) -> int:
     for m in methods:  # a method name or a config .toml path, labelled by the config's method
         cfg = load_config(m, args.set)
         runs.append((cfg.method, cfg))
+    log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    models, body_models = {}, {"anny": {"vertices": int(model.num_vertices), "faces": int(len(model.faces))}}
+    if args.body_model == "smplx":
+        sx, sx_path, sx_load = smplx_model(args.model_path, out, progress=log)
+        body_models["smplx"] = {"vertices": int(sx.num_vertices), "faces": int(len(sx.faces)), "file": sx_path,
+                                "volume_pairs": int(len(sx.volume_pairs)), "load_s": sx_load}
+        for label, cfg in list(runs):
+            models[f"{label} (smplx)"] = sx
+            runs.append((f"{label} (smplx)", cfg))
     for name, vmethods, sets in _parse_variants(args.variant, args.variant_methods):
         for m in vmethods:
             runs.append((f"{m} [{name}]", load_config(m, list(args.set) + sets)))
-    log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     info = {"written": datetime.datetime.now().isoformat(timespec="seconds"), "data": str(data),
             "recordings": recordings, "frames": args.frames, "load_start": load_average(),
             "machine": {"cpu_count": os.cpu_count(), "torch": torch.__version__,
                         "fit_threads": runs[0][1].optim.threads},
-            "configs": {label: cfg.to_dict() for label, cfg in runs}}
+            "body_models": body_models, "configs": {label: cfg.to_dict() for label, cfg in runs}}
     log(f"fz bench: {len(runs)} configuration(s) x {len(recordings)} recording(s) x {args.frames} frame(s)")
-    fits = run_fits(ds, recordings, args.frames, runs, model, progress=log)
+    fits = run_fits(ds, recordings, args.frames, runs, model, progress=log, models=models)
     info["fits"] = fits
     info["summary"] = {label: {"cold": summarise(v["cold"]), "warm": summarise(v["warm"]), "peak_mb": v["peak_mb"]}
                        for label, v in fits.items()}
@@ -440,6 +484,11 @@ def run(args) -> int:
         for phase in ("cold", "warm"):
             if S["fz-tsv"][phase] and S["prox-d"][phase]:
                 ratios[f"fz-tsv / PROX-D ({phase})"] = S["fz-tsv"][phase]["total"] / S["prox-d"][phase]["total"]
+    for label in models:
+        base = label[:-len(" (smplx)")]
+        for phase in ("cold", "warm"):
+            if S.get(label, {}).get(phase) and S.get(base, {}).get(phase):
+                ratios[f"{base}: SMPL-X / Anny ({phase})"] = S[label][phase]["total"] / S[base][phase]["total"]
     info["ratios"] = ratios
     info["load_end"] = load_average()
     write_report(out, info)  # the fits are the long part: on disk before the rest
