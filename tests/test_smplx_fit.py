@@ -144,3 +144,17 @@ def test_hand_face_parameter_names_agree():
     from core.fit.config_schema import HAND_FACE_PARAMETERS as CONFIG
 
     assert BODY == CONFIG
+
+
+def test_unique_edges_match_the_set_of_face_edges(model_file):
+    """The frame context's edges (``terms.unique_edges``, per frame): every undirected edge of the
+    faces once, smaller index first, rows sorted, on SMPL-X's faces (repeated faces included)."""
+    import torch
+
+    from core.fit import terms as T
+
+    faces = np.load(model_file)["f"].astype(np.int64)
+    got = T.unique_edges(torch.as_tensor(faces)).numpy()
+    want = sorted({tuple(sorted((int(f[i]), int(f[(i + 1) % 3])))) for f in faces for i in range(3)})
+    assert got.tolist() == [list(e) for e in want]
+    assert T.unique_edges(torch.zeros((0, 3), dtype=torch.long)).shape == (0, 2)

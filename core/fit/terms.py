@@ -184,9 +184,16 @@ def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
 
 
 def unique_edges(faces: torch.Tensor) -> torch.Tensor:
-    """(E, 2) long unique undirected edges of a triangle mesh (F, 3)."""
-    e = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).sort(dim=1).values
-    return torch.unique(e, dim=0)
+    """(E, 2) long unique undirected edges of a triangle mesh (F, 3), sorted (smaller index
+    first, rows in lexicographic order). In numpy, each edge coded as one integer ``a * n + b``:
+    ``torch.unique(dim=0)`` took 0.6 s per frame on SMPL-X's 20,908 faces, this a few ms."""
+    f = faces.detach().cpu().numpy().astype(np.int64).reshape(-1, 3)
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    if not len(e):
+        return torch.zeros((0, 2), dtype=torch.long, device=faces.device)
+    n = int(e.max()) + 1
+    code = np.unique(e[:, 0] * n + e[:, 1])
+    return torch.as_tensor(np.stack([code // n, code % n], 1), device=faces.device)
 
 
 def dense_surface(verts: torch.Tensor, edges: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
