@@ -158,3 +158,32 @@ def test_unique_edges_match_the_set_of_face_edges(model_file):
     want = sorted({tuple(sorted((int(f[i]), int(f[(i + 1) % 3])))) for f in faces for i in range(3)})
     assert got.tolist() == [list(e) for e in want]
     assert T.unique_edges(torch.zeros((0, 3), dtype=torch.long)).shape == (0, 2)
+
+
+def test_scan_surface_follows_the_body_model(model_file, anny_model):
+    """s2m matches the scan to SMPL-X's vertices (a fine mesh) but to Anny's dense surface
+    (vertices, edge midpoints, face centroids); ``terms.scan_surface`` overrides the model."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from core.body.smplx_model import SMPLXBody
+    from core.fit import terms as T
+    from core.fit.config import load_config
+    from core.fit.energy import make_context
+
+    smplx = SMPLXBody(model_file)
+    frame = SimpleNamespace(keypoints=None, scan_world=np.zeros((0, 3)))
+    prep = SimpleNamespace(camera=SimpleNamespace(center_world=np.zeros(3)))
+
+    def ctx(model, *sets):
+        return make_context(frame, prep, model, load_config("smplify-d", list(sets)), [], np.random.default_rng(0))
+
+    sx, an = ctx(smplx), ctx(anny_model)
+    assert sx.edges.shape == (0, 2) and sx.surface_faces.shape == (0, 3)
+    v = torch.zeros(NUM_VERTICES, 3)
+    assert T.dense_surface(v, sx.edges, sx.surface_faces).shape == (NUM_VERTICES, 3)
+    assert len(an.edges) > anny_model.num_vertices and torch.equal(an.surface_faces, anny_model.faces)
+    dense = ctx(smplx, "terms.scan_surface=dense")
+    assert torch.equal(dense.edges, T.unique_edges(smplx.faces)) and len(dense.surface_faces) == len(smplx.faces)
+    assert ctx(anny_model, "terms.scan_surface=vertices").edges.shape == (0, 2)

@@ -74,6 +74,11 @@ class BodyModel(torch.nn.Module):
         parts: dict part name -> (K,) int64 vertex indices, for every name in ``PART_NAMES``.
         volume_pairs: (P, 2) int64 front / back vertex pairs the internal points interpolate
             (``volume_points.py``).
+        scan_surface: what the fit's scan-to-body term matches the scan to by default:
+            ``"dense"`` the vertices, edge midpoints and face centroids (a coarse mesh, so the
+            distances are not floored by its vertex spacing: Anny's 1229 vertices) or
+            ``"vertices"`` the vertices alone (a fine mesh: SMPL-X's 10,475, where the dense
+            surface would be 62k points to index at every evaluation).
         shape_bound: |betas| beyond this is penalised steeply by the fit's shape term (Anny:
             0.5, the edge of its phenotype range; SMPL-X: 3 standard deviations).
     """
@@ -88,6 +93,7 @@ class BodyModel(torch.nn.Module):
     num_betas: int = 0
     num_vertices: int = 0
     shape_bound: float = 0.5
+    scan_surface: str = "dense"
     body_joint_names: list[str] = []
     joint_names: list[str] = []
 

@@ -59,6 +59,9 @@ class TermsConfig:
     nearest_k: int = field(default=8, metadata=_range(1, 64))
     volume: bool = True              # FZ / TSV on the body's internal points (false: on its vertices)
     scan_points: int = field(default=3000, metadata=_range(0))  # scan subset for the depth terms (0: all)
+    # what the scan is matched to (s2m): "dense" the vertices, edge midpoints and face centroids;
+    # "vertices" the vertices alone; "auto" the body model's choice (``BodyModel.scan_surface``)
+    scan_surface: str = field(default="auto", metadata=_range(choices=("auto", "dense", "vertices")))
 
 
 @dataclass

@@ -37,6 +37,9 @@ class FrameContext:
     N may be 0) with ``scan_index`` (None when empty); scan_mean_distance: metres from the
     camera. tsv: (K, 3) tensor or None, with ``tsv_index``. camera_center: (3,) tensor.
     contact_idx: (C,) long body vertices of the contact parts; nonhead: (V,) bool.
+    edges (E, 2) and surface_faces (F', 3): the edges and faces whose midpoints and centroids
+    join the vertices in the surface the scan is matched to (``terms.scan_surface``; both
+    empty when it is the vertices alone).
     """
 
     model: BodyModel
@@ -55,6 +58,7 @@ class FrameContext:
     nonhead: torch.Tensor
     faces_np: np.ndarray
     edges: torch.Tensor
+    surface_faces: torch.Tensor
     freezone: FreeZone | None = None
     flags: list = field(default_factory=list)
 
@@ -80,6 +84,11 @@ def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameCont
     nonhead = torch.ones(V, dtype=torch.bool)
     nonhead[model.parts["head"]] = False
     contact = torch.unique(torch.cat([model.parts[p] for p in CONTACT_PARTS]))
+    surface = tcfg.scan_surface if tcfg.scan_surface != "auto" else getattr(model, "scan_surface", "dense")
+    if surface == "dense":
+        edges, surface_faces = T.unique_edges(model.faces), model.faces
+    else:
+        edges, surface_faces = torch.zeros((0, 2), dtype=torch.long), model.faces[:0]
     return FrameContext(
         model=model, prep=prep, camera=prep.camera, cfg=cfg, keypoints=kp,
         kp_weights=T.keypoint_weights(tuple(tcfg.kp_zero_weight)),
@@ -87,7 +96,7 @@ def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameCont
         scan_mean_distance=float(np.linalg.norm(scan - cam_c, axis=1).mean()) if len(scan) else 0.0,
         tsv=None, tsv_index=None, camera_center=torch.as_tensor(cam_c, dtype=torch.float32),
         contact_idx=contact, nonhead=nonhead, faces_np=model.faces.cpu().numpy(),
-        edges=T.unique_edges(model.faces), flags=flags)
+        edges=edges, surface_faces=surface_faces, flags=flags)
 
 
 class Energy:
@@ -144,14 +153,14 @@ class Energy:
                                      body_raycast=self.vcfg.body_raycast, scene_raycaster=scene_rc)
             vis_t = torch.as_tensor(vis)
             self.vis_idx = torch.nonzero(vis_t).reshape(-1)
-            e, f = self.ctx.edges, self.faces_t
+            e, f = self.ctx.edges, self.ctx.surface_faces
             dense_vis = torch.cat([vis_t, vis_t[e].all(1), vis_t[f].all(1)])
             self.dense_vis_idx = torch.nonzero(dense_vis).reshape(-1)
             self.vis_nonhead_idx = torch.nonzero(vis_t & self.ctx.nonhead).reshape(-1)
         self.contact_normals = n[self.ctx.contact_idx]
         c, corr = self.ctx, self.corr
         if "s2m" in self.w and corr.uses_candidates("s2m"):
-            corr.refresh("s2m", c.scan, T.dense_surface(v, c.edges, self.faces_t)[self.dense_vis_idx])
+            corr.refresh("s2m", c.scan, T.dense_surface(v, c.edges, c.surface_faces)[self.dense_vis_idx])
         if "m2s" in self.w and corr.uses_candidates("m2s"):
             corr.refresh("m2s", v[self.vis_nonhead_idx], c.scan)
         if ("sv2m" in self.w or "m2sv" in self.w) and corr.uses_candidates("sv2m", "m2sv"):

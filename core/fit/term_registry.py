@@ -131,7 +131,7 @@ def _hands_face(ev: Evaluation):
 @register_term("s2m", needs=("scan",), visibility=True)
 def _s2m(ev: Evaluation):
     c, e = ev.ctx, ev.energy
-    surface = T.dense_surface(ev.verts, c.edges, e.faces_t)[e.dense_vis_idx]
+    surface = T.dense_surface(ev.verts, c.edges, c.surface_faces)[e.dense_vis_idx]
     return T.s2m(c.scan, surface, ev.terms_cfg.s2m_sigma, sq=ev.sq("s2m"))
 
 
