@@ -187,3 +187,24 @@ def test_scan_surface_follows_the_body_model(model_file, anny_model):
     dense = ctx(smplx, "terms.scan_surface=dense")
     assert torch.equal(dense.edges, T.unique_edges(smplx.faces)) and len(dense.surface_faces) == len(smplx.faces)
     assert ctx(anny_model, "terms.scan_surface=vertices").edges.shape == (0, 2)
+
+
+def test_the_build_tool_refuses_smplx_model_data(tmp_path):
+    """A zip holding the user's SMPL-X file or data derived from it (volume pairs) is refused."""
+    import importlib.util
+    import zipfile
+    from pathlib import Path
+
+    tool = Path(__file__).resolve().parent.parent / "tools" / "build_extension.py"
+    spec = importlib.util.spec_from_file_location("fz_build_extension_smplx", tool)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for member in ("assets/SMPLX_NEUTRAL.npz", "assets/volume_pairs/smplx_neutral_0123abcd.npy"):
+        bad = tmp_path / "bad.zip"
+        with zipfile.ZipFile(bad, "w") as z:
+            z.writestr("blender_manifest.toml", "")
+            z.writestr("__init__.py", "")
+            z.writestr(member, "")
+        with pytest.raises(mod.BuildError, match="SMPL-X model data"):
+            mod.check_zip(bad)
+    assert not mod.licensed_model_data("core/body/smplx_model.py")  # the code that reads it ships

@@ -26,6 +26,16 @@ ROOT = Path(__file__).resolve().parent.parent
 # Path components that must never end up in the zip.
 FORBIDDEN_PARTS = {"tests", ".venv", "__pycache__", ".git", ".pytest_cache", ".ci", "tools", "benchmarks"}
 FORBIDDEN_SUFFIXES = (".pyc", ".pyo")
+# Data of the licensed SMPL-X model (the user's SMPLX_*.npz/.pkl and anything derived from it,
+# such as its cached volume pairs) may never ship: it lives in the user's cache (core/paths.py).
+LICENSED_SUFFIXES = (".npz", ".npy", ".pkl", ".json")
+
+
+def licensed_model_data(name: str) -> bool:
+    """True for a zip member that looks like SMPL-X model data (an array or pickle with
+    ``smplx`` in its file name, e.g. ``SMPLX_NEUTRAL.npz``, ``smplx_neutral_<hash>.npy``)."""
+    base = name.rsplit("/", 1)[-1].lower()
+    return "smplx" in base and base.endswith(LICENSED_SUFFIXES)
 
 
 class BuildError(RuntimeError):
@@ -74,6 +84,10 @@ def check_zip(path) -> list[str]:
         shown = ", ".join(bad[:8]) + (" ..." if len(bad) > 8 else "")
         raise BuildError(f"{path}: holds development-only paths ({shown}); "
                          "fix [build] paths_exclude_pattern in blender_manifest.toml")
+    licensed = [n for n in names if licensed_model_data(n)]
+    if licensed:
+        raise BuildError(f"{path}: holds SMPL-X model data ({', '.join(licensed[:8])}), which is licensed to "
+                         "the user and may not ship; it belongs in the user's cache")
     if "blender_manifest.toml" not in names or "__init__.py" not in names:
         raise BuildError(f"{path}: no blender_manifest.toml / __init__.py at the top of the zip")
     return names
