@@ -359,7 +359,7 @@ class SMPLXBody(BodyModel):
 
     name = "smplx"
     shape_bound = 3.0  # betas are in standard deviations of the shape space
-    scan_surface = "vertices"  # 10,475 vertices, about a centimetre apart on the body
+    scan_surface = "vertices"  # 10,475 vertices, one to two centimetres apart on the body
 
     # buffers (``_register_arrays``), declared for the type checker
     v_template: torch.Tensor
