@@ -36,6 +36,7 @@ def _fit(dataset, out, model_file, method, *extra):
                  "--out", str(out), "--body-model", "smplx", "--model-path", str(model_file), *FAST, *extra])
 
 
+@pytest.mark.slow  # the synthetic file takes seconds to make; the fits below share it
 def test_the_synthetic_file_leaves_vertices_unused(model_file):
     """The fits below run on a model whose faces leave vertices unused, at the end of the vertex
     list as well (a frame context once counted vertices as ``faces.max() + 1``)."""
@@ -146,20 +147,23 @@ def test_hand_face_parameter_names_agree():
     assert BODY == CONFIG
 
 
-def test_unique_edges_match_the_set_of_face_edges(model_file):
-    """The frame context's edges (``terms.unique_edges``, per frame): every undirected edge of the
-    faces once, smaller index first, rows sorted, on SMPL-X's faces (repeated faces included)."""
+def test_unique_edges_match_the_set_of_face_edges(anny_model):
+    """The frame context's edges (``terms.unique_edges``): every undirected edge of the faces
+    once, smaller index first, rows sorted; repeated faces (as in the synthetic SMPL-X file)
+    and vertices in no face included."""
     import torch
 
     from core.fit import terms as T
 
-    faces = np.load(model_file)["f"].astype(np.int64)
+    base = anny_model.faces.numpy().astype(np.int64)
+    faces = np.concatenate([base, base[:50], base[:, ::-1][:20] + 5]) + 3  # repeats, flips, unused 0..2
     got = T.unique_edges(torch.as_tensor(faces)).numpy()
     want = sorted({tuple(sorted((int(f[i]), int(f[(i + 1) % 3])))) for f in faces for i in range(3)})
     assert got.tolist() == [list(e) for e in want]
     assert T.unique_edges(torch.zeros((0, 3), dtype=torch.long)).shape == (0, 2)
 
 
+@pytest.mark.slow  # loads SMPL-X from the synthetic file
 def test_scan_surface_follows_the_body_model(model_file, anny_model):
     """s2m matches the scan to SMPL-X's vertices (a fine mesh) but to Anny's dense surface
     (vertices, edge midpoints, face centroids); ``terms.scan_surface`` overrides the model."""
