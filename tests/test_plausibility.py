@@ -19,7 +19,7 @@ def test_the_mean_body_is_plausible_and_each_way_out_is_named(anny_model):
     assert check_body(m, p, cfg) == []
     assert 1.4 < rest_height(m, p["betas"]) < 1.8
     at_bound = {**p, "betas": torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.7, 0.0]])}   # far past the bound
-    assert any("bound" in r for r in check_body(m, at_bound, cfg))
+    assert any("shape past" in r for r in check_body(m, at_bound, cfg))
     # a child-sized body (age phenotype at its low end) is outside a 0.9-2.2 m adult range only
     # when the range says so
     small = {**p, "betas": torch.tensor([[0.0, -0.47, 0.0, 0.0, -0.3, 0.0]])}

@@ -22,7 +22,12 @@ from dataclasses import dataclass, field
 
 from ..errors import ParameterError
 
-PARAMETERS = ("global_orient", "transl", "body_pose", "betas")  # what a stage may optimise
+PARAMETERS = ("global_orient", "transl", "body_pose", "betas")  # what a stage optimises by default
+# SMPL-X's hands and face are held at rest unless a stage lists them in ``optimise`` (a body
+# model without them ignores them). The same names as ``core.body.base.HAND_FACE_PARAMETERS``,
+# written out so that this module needs only the standard library (a test checks they agree).
+HAND_FACE_PARAMETERS = ("left_hand_pose", "right_hand_pose", "jaw_pose", "expression")
+OPTIMISABLE = PARAMETERS + HAND_FACE_PARAMETERS  # what a stage may optimise
 
 
 def _range(lo=None, hi=None, choices=None) -> dict:
@@ -59,6 +64,9 @@ class TermsConfig:
     nearest_k: int = field(default=8, metadata=_range(1, 64))
     volume: bool = True              # FZ / TSV on the body's internal points (false: on its vertices)
     scan_points: int = field(default=3000, metadata=_range(0))  # scan subset for the depth terms (0: all)
+    # what the scan is matched to (s2m): "dense" the vertices, edge midpoints and face centroids;
+    # "vertices" the vertices alone; "auto" the body model's choice (``BodyModel.scan_surface``)
+    scan_surface: str = field(default="auto", metadata=_range(choices=("auto", "dense", "vertices")))
 
 
 @dataclass
@@ -107,7 +115,7 @@ class PlausibilityConfig:
     """The human range a fitted body must be in (``plausibility.py``)."""
 
     use: bool = True
-    max_abs_beta: float = field(default=0.6, metadata=_range(0.0))   # well past the prior's bound of 0.5
+    beta_bound_factor: float = field(default=1.2, metadata=_range(0.0))  # |beta| past this x the model's shape bound
     height_range: list[float] = field(default_factory=lambda: [0.9, 2.2])   # rest height, metres
     limit_margin: float = field(default=0.35, metadata=_range(0.0))          # radians past a joint limit
 
@@ -203,14 +211,14 @@ class WarmStartConfig:
     stages: list[str] | None = None   # stage names (None: all)
     max_outer: int = field(default=2, metadata=_range(1))
     max_gap: int = field(default=10, metadata=_range(1))        # frames; further apart: cold start
-    freeze: list[str] = field(default_factory=lambda: ["betas"], metadata=_range(choices=PARAMETERS))
+    freeze: list[str] = field(default_factory=lambda: ["betas"], metadata=_range(choices=OPTIMISABLE))
 
 
 @dataclass
 class StageConfig:
     """One named stage: the parameters it optimises and the weights of its terms."""
 
-    optimise: list[str] = field(default_factory=lambda: list(PARAMETERS), metadata=_range(choices=PARAMETERS))
+    optimise: list[str] = field(default_factory=lambda: list(PARAMETERS), metadata=_range(choices=OPTIMISABLE))
     weights: dict[str, float] = field(default_factory=dict)    # term name -> weight (0: off)
     max_iter: int | None = field(default=None, metadata=_range(1))   # None: optim.max_iter
     max_outer: int | None = field(default=None, metadata=_range(1))  # None: optim's / warm_start's

@@ -6,8 +6,8 @@ each such finding; the fit then takes its next hypothesis, and a body that no hy
 plausible is written with the flag ``implausible``, never silently.
 
 The range is the body model's, narrowed by ``[plausibility]`` (``PlausibilityConfig``):
-betas within ``max_abs_beta`` (Anny's phenotypes are betas + 0.5 in [0, 1], so 0.5 is the
-bound), the rest height (the body's vertical extent with zero pose) within ``height_range``
+betas within ``beta_bound_factor`` times the model's ``shape_bound`` (Anny: 0.5, its phenotypes
+are betas + 0.5 in [0, 1]; SMPL-X: 3 standard deviations), the rest height (the body's vertical extent with zero pose) within ``height_range``
 metres, and no joint angle beyond its limit by more than ``limit_margin`` radians.
 """
 from __future__ import annotations
@@ -32,8 +32,9 @@ def check_body(model, params: dict, cfg: PlausibilityConfig) -> list[str]:
     reasons = []
     betas = params["betas"].detach().reshape(-1)
     worst = float(betas.abs().max()) if len(betas) else 0.0
-    if worst > cfg.max_abs_beta:
-        reasons.append(f"shape at the model's bound (|beta| {worst:.3f} > {cfg.max_abs_beta})")
+    limit = cfg.beta_bound_factor * float(getattr(model, "shape_bound", 0.5))
+    if worst > limit:
+        reasons.append(f"shape past the model's range (|beta| {worst:.3f} > {limit:.2f})")
     h = rest_height(model, params["betas"].detach())
     lo, hi = cfg.height_range
     if not lo <= h <= hi:

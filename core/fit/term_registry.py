@@ -21,6 +21,7 @@ from typing import Any, Callable, Protocol, cast
 
 import torch
 
+from ..body.base import HAND_FACE_PARAMETERS
 from . import terms as T
 from .correspondences import Correspondences
 
@@ -119,13 +120,18 @@ def _bending(ev: Evaluation):
 
 @register_term("shape")
 def _shape(ev: Evaluation):
-    return T.shape_term(ev.params["betas"])
+    return T.shape_term(ev.params["betas"], bound=ev.ctx.model.shape_bound)
+
+
+@register_term("hands_face")
+def _hands_face(ev: Evaluation):
+    return T.hands_face_term(ev.params, HAND_FACE_PARAMETERS)
 
 
 @register_term("s2m", needs=("scan",), visibility=True)
 def _s2m(ev: Evaluation):
     c, e = ev.ctx, ev.energy
-    surface = T.dense_surface(ev.verts, c.edges, e.faces_t)[e.dense_vis_idx]
+    surface = T.dense_surface(ev.verts, c.edges, c.surface_faces)[e.dense_vis_idx]
     return T.s2m(c.scan, surface, ev.terms_cfg.s2m_sigma, sq=ev.sq("s2m"))
 
 
