@@ -28,6 +28,8 @@ def load(path: str) -> dict:
 def differences(rows: dict, a: str, b: str, metric: str) -> np.ndarray:
     keys = sorted({k[1:] for k in rows if k[0] == a} & {k[1:] for k in rows if k[0] == b})
     s = SCALE.get(metric, 1.0)
+    # a frame without the metric (e.g. PM where the scan is empty) is left out for that metric
+    keys = [k for k in keys if rows[(a,) + k].get(metric) not in (None, "") and rows[(b,) + k].get(metric) not in (None, "")]
     return np.array([s * (float(rows[(a,) + k][metric]) - float(rows[(b,) + k][metric])) for k in keys])
 
 

@@ -195,3 +195,28 @@ def test_a_toy_term_takes_one_function_and_one_config_line(setup):
         unregister_term("toy_lift")
     with pytest.raises(ParameterError, match="unknown term"):
         load_config("smplify-d", ["stages.body.weights.toy_lift=1.0"])
+
+
+def test_a_warm_frame_that_went_wrong_is_recovered_from_a_fresh_start(setup):
+    """A warm start 1.2 m to the side and turned half round (as after a failed previous frame):
+    the warm fit cannot leave it, its keypoints stay far off, so the frame is fitted from fresh
+    starts as well, with the previous shape held; the fresh fit's lower energy wins and the
+    frame says so. A good warm start is left alone."""
+    from core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+    from core.fit.init import turn_about
+
+    m, scene, cam, prep, frame, gt = setup
+    cfg = load_config("smplify-d", FAST + ['init.legs=["straight"]', "init.keep=1"])
+    good = fit_frame(frame, prep, m, cfg)
+    bad = good.torch_params()
+    R = axis_angle_to_matrix(bad["global_orient"])[0].numpy().astype(np.float64)
+    bad["global_orient"] = matrix_to_axis_angle(torch.as_tensor(turn_about(R, [0, 0, 1]), dtype=torch.float32))[None]
+    bad["transl"] = bad["transl"] + torch.tensor([[1.2, 0.0, 0.0]])
+    res = fit_frame(frame, prep, m, cfg, init=bad)
+    rec = res.diagnostics["recovery"]
+    assert rec["why"] and rec["recovered"] and rec["cold_loss"] < rec["warm_loss"]
+    assert "recovered" in res.flags
+    assert np.array_equal(res.params["betas"], good.params["betas"])   # the previous shape held
+    assert v2v(res.vertices, gt["vertices_world"]) < 80.0
+    fine = fit_frame(frame, prep, m, cfg, init=good.torch_params())
+    assert "recovery" not in fine.diagnostics and "recovered" not in fine.flags
