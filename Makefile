@@ -10,11 +10,12 @@ export FZ_CACHE_DIR ?= $(HOME)/.cache/fz_fit
 
 setup: $(VENV)/.fz-ready
 
-$(VENV)/.fz-ready: requirements.txt requirements-dev.txt pyproject.toml
+$(VENV)/.fz-ready: requirements.txt requirements-dev.txt requirements-detector.txt pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (set PYTHON=...)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.txt -r requirements-dev.txt
+	$(PY) -m pip install -q --no-deps -r requirements-detector.txt
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
 	$(FZ) warm
 	touch $@

@@ -19,6 +19,7 @@ COMMANDS = {
     "models": (".body.show", "show the body models: sizes, BODY_25 on the rest pose, a picture"),
     "warm": (".body.show", "build the body models' caches (Anny's takes about a minute the first time)"),
     "synth": (".synth.cli", "write a synthetic PROX-layout dataset with ground truth"),
+    "capture": (".capture.cli", "your own RGB-D capture: `fz capture import SRC --out DATA` (keypoints, mask, room found for you)"),
     "fit": (".fit.cli", "fit bodies to PROX-layout recordings (smplify-d, prox-d, fz-tsv)"),
     "fit-many": (".fit.many_cli", "fit whole datasets on many processes or machines (Dask)"),
     "eval": (".evaluation.cli", "tables and plots of the paper's metrics over fitted results"),

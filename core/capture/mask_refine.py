@@ -1,0 +1,97 @@
+"""The detector's person mask cut down to what the depth says is the person.
+
+A segmentation network paints the person through whatever hides them (a table in front of the
+legs, a chair back) and bleeds a few pixels around them; the body scan would then hold
+furniture. Here the depth pixels on the mask are split at depth edges into smooth pieces, and
+only the pieces that hold one of the confident keypoints are kept; a piece held only by a limb's
+keypoint must also not be a small part of a surface that reaches well off the mask. So the table
+top in front of the lap goes (a step in depth from the body, and most of the table is off the
+mask, though the occluded knee is painted on it), the shins seen below it stay (they hold the
+ankles and end at depth edges).
+
+Frames: the depth image and the colour image of the written (distortion-free) cameras.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .detector import Detection
+from .layout import Pinhole
+from .room import depth_points
+
+EDGE_M = 0.04  # a step between neighbouring depth pixels larger than this (plus EDGE_REL * z) is an edge
+EDGE_REL = 0.02
+SEED_CONF = 0.3  # keypoints at least this confident seed the person's pieces
+SEED_RADIUS_PX = 12  # colour pixels around a keypoint that count as on it
+LIMB_MIN_ON_MASK = 0.4  # a limb's smooth surface must lie at least this much on the mask
+TORSO = (0, 1, 2, 5, 8, 9, 12)  # BODY_25 nose, neck, shoulders, hips: their pieces are always kept
+SPLAT_PX = 4  # colour pixels each kept depth pixel covers, about the depth-to-colour pixel ratio
+
+
+def _project(depth_m: np.ndarray, depth_cam: Pinhole, depth_to_color: np.ndarray, color_cam: Pinhole):
+    """(u, v) int64 colour pixel of every depth pixel (flat, row-major) and a (N,) bool of those in view."""
+    p = depth_points(depth_m, depth_cam).reshape(-1, 3) @ depth_to_color[:3, :3].T + depth_to_color[:3, 3]
+    z = np.where(p[:, 2] > 1e-3, p[:, 2], np.inf)
+    u = np.round(p[:, 0] / z * color_cam.fx + color_cam.cx)
+    v = np.round(p[:, 1] / z * color_cam.fy + color_cam.cy)
+    ok = (depth_m.reshape(-1) > 0) & np.isfinite(z) & (u >= 0) & (u < color_cam.width) & (v >= 0) & (v < color_cam.height)
+    u = np.where(ok, u, 0).astype(np.int64)
+    v = np.where(ok, v, 0).astype(np.int64)
+    return u, v, ok
+
+
+def refine_mask(det: Detection, depth_m: np.ndarray, depth_cam: Pinhole, depth_to_color: np.ndarray,
+                color_cam: Pinhole) -> np.ndarray:
+    """(H', W') bool colour mask: ``det.mask`` where the depth belongs to a smooth piece that holds
+    a confident keypoint. Falls back to ``det.mask`` when no keypoint lands on the depth."""
+    h, w = depth_m.shape
+    u, v, ok = _project(depth_m, depth_cam, depth_to_color, color_cam)
+    on_mask = np.zeros(h * w, bool)
+    on_mask[ok] = det.mask[v[ok], u[ok]]
+    # cut the depth at edges: a pixel is joined to its right / lower neighbour only when close in depth
+    z = depth_m.astype(np.float64)
+    limit = EDGE_M + EDGE_REL * z
+    smooth = np.ones((h, w), bool)
+    for axis in (0, 1):
+        step = np.abs(np.diff(z, axis=axis)) > np.delete(limit, 0, axis=axis)
+        if axis == 0:
+            smooth[1:] &= ~step
+            smooth[:-1] &= ~step
+        else:
+            smooth[:, 1:] &= ~step
+            smooth[:, :-1] &= ~step
+    region = (on_mask.reshape(h, w) & smooth).astype(np.uint8)
+    n, labels = cv2.connectedComponents(region, connectivity=4)
+    flat = labels.reshape(-1)
+    keep_labels: set[int] = set()
+    whole = None
+    for i, (x, y, c) in enumerate(det.keypoints):
+        if c < SEED_CONF:
+            continue
+        seed = np.zeros((color_cam.height, color_cam.width), np.uint8)
+        cv2.circle(seed, (int(round(x)), int(round(y))), SEED_RADIUS_PX, (1,), -1)
+        hit = ok & (flat > 0)
+        hit[hit] = seed[v[hit], u[hit]] > 0
+        for lab in np.unique(flat[hit]):
+            if i in TORSO:
+                keep_labels.add(int(lab))
+                continue
+            # a limb piece that is a small part of a larger smooth surface reaching well off the
+            # mask is furniture the mask was painted over (a table top in front of the knees)
+            if whole is None:
+                whole = cv2.connectedComponents((smooth & (z > 0)).astype(np.uint8), connectivity=4)[1].reshape(-1)
+            surface = np.bincount(whole[flat == lab]).argmax()
+            on_surface = whole == surface
+            if np.count_nonzero(on_surface & on_mask) >= LIMB_MIN_ON_MASK * np.count_nonzero(on_surface):
+                keep_labels.add(int(lab))
+    if not keep_labels:
+        return det.mask
+    kept = np.isin(flat, sorted(keep_labels)) & ok
+    # edge pixels of the person (cut off above) rejoin when they touch a kept piece
+    kept_img = cv2.dilate(kept.reshape(h, w).astype(np.uint8), np.ones((3, 3), np.uint8)).reshape(-1) > 0
+    kept = kept_img & on_mask & ok
+    splat: np.ndarray = np.zeros((color_cam.height, color_cam.width), np.uint8)
+    splat[v[kept], u[kept]] = 1
+    splat = cv2.dilate(splat, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * SPLAT_PX + 1, 2 * SPLAT_PX + 1)))
+    return det.mask & (splat > 0)
