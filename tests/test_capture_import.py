@@ -1,0 +1,203 @@
+"""``fz capture import``: a plain capture folder in, a PROX-layout dataset out, with known answers
+from ray-cast captures (tests/capture_fixtures.py): the person's scan lies on the person, the
+floor is z = 0 with the camera at its true height, bad captures get errors naming the file."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from core.capture.importer import ImportCancelled, import_capture
+from core.data.prox import ProxDataset
+from core.errors import FZError, InputFileError, ParameterError
+from tests.capture_fixtures import (
+    CAM_HEIGHT,
+    PERSON_CENTER,
+    PERSON_EXTENTS,
+    RedDetector,
+    room_mesh,
+    true_cam2world,
+    write_plain_capture,
+)
+
+
+def _box_distance(p_world: np.ndarray) -> np.ndarray:
+    """(N,) metres from world points to the surface of the person box."""
+    q = np.abs(p_world - PERSON_CENTER) - PERSON_EXTENTS / 2
+    outside = np.linalg.norm(np.maximum(q, 0), axis=1)
+    inside = np.minimum(q.max(1), 0)
+    return np.abs(outside + inside)
+
+
+def _check_dataset(out, frames: int):
+    ds = ProxDataset(out)
+    rec = ds.recordings()
+    assert rec == ["Capture_00001_01"]
+    names = ds.frames(rec[0])
+    assert len(names) == frames
+    c2w = ds.cam2world("Capture")
+    # the floor is z = 0 with z up: the camera sits at its true height, looking 20 degrees down
+    assert c2w[2, 3] == pytest.approx(CAM_HEIGHT, abs=0.02)
+    fwd = c2w[:3, 2]
+    assert np.degrees(np.arcsin(-fwd[2])) == pytest.approx(20.0, abs=1.0)
+    # the imported world is the true one up to a turn about z and a shift on the floor
+    T = true_cam2world() @ np.linalg.inv(c2w)
+    assert abs(T[2, 3]) < 0.02 and np.allclose(T[:3, 2], [0, 0, 1], atol=0.02)
+    for name in names:
+        f = ds.load_frame(rec[0], name)
+        assert f.keypoints is not None and f.keypoints[1, 2] == pytest.approx(0.9)
+        assert len(f.scan_world) > 200
+        p_true = f.scan_cam.astype(np.float64) @ true_cam2world()[:3, :3].T + true_cam2world()[:3, 3]
+        d = _box_distance(p_true)
+        assert np.percentile(d, 95) < 0.03, f"{name}: scan points off the person box (p95 {np.percentile(d, 95):.3f} m)"
+    return ds
+
+
+def test_registered_capture_round_trip(tmp_path):
+    cap = write_plain_capture(tmp_path / "cap", frames=2)
+    report = import_capture(cap.root, tmp_path / "data", RedDetector())
+    assert report.frames == ["frame_00001", "frame_00002"] and not report.failed
+    ds = _check_dataset(tmp_path / "data", 2)
+    calib = ds.calibration()
+    # the colour camera is scaled 4.5x onto 1920x1080 (320x240 -> 1440x1080, centred) with no distortion
+    assert calib.color_intrinsics.fx == pytest.approx(cap.color_K[0, 0] * 4.5)
+    assert calib.color_intrinsics.cx == pytest.approx((cap.color_K[0, 2] + 0.5) * 4.5 - 0.5 + 240)
+    assert np.all(calib.color_intrinsics.dist == 0)
+    info = json.loads((tmp_path / "data" / "capture.json").read_text())
+    assert info["floor"]["camera_height_m"] == pytest.approx(CAM_HEIGHT, abs=0.02)
+    # the room from the capture: its floor is at z = 0, and it never holds the person
+    import trimesh
+
+    scene = trimesh.load(tmp_path / "data" / "scenes" / "Capture.ply", process=False)
+    top = np.asarray(scene.vertices)
+    assert np.percentile(top[:, 2], 5) == pytest.approx(0.0, abs=0.35)  # the slab reaches 30 cm below the floor
+    p_true = (top @ np.linalg.inv(ds.cam2world("Capture"))[:3, :3].T + np.linalg.inv(ds.cam2world("Capture"))[:3, 3])
+    p_true = p_true @ true_cam2world()[:3, :3].T + true_cam2world()[:3, 3]
+    assert np.mean(_box_distance(p_true) < 0.02) < 0.01
+
+
+def test_depth_not_registered_to_colour(tmp_path):
+    cap = write_plain_capture(tmp_path / "cap", frames=1, registered=False)
+    import_capture(cap.root, tmp_path / "data", RedDetector())
+    _check_dataset(tmp_path / "data", 1)
+
+
+def test_frame_without_person_is_reported_and_the_rest_imported(tmp_path, capsys):
+    from core.cli import main
+
+    cap = write_plain_capture(tmp_path / "cap", frames=3, person_in=[True, False, True])
+    report = import_capture(cap.root, tmp_path / "data", RedDetector())
+    assert report.failed == {"0001": "no person found by the red detector"}
+    assert report.frames == ["frame_00001", "frame_00003"]
+    assert ProxDataset(tmp_path / "data").frames("Capture_00001_01") == ["frame_00001", "frame_00003"]
+    # nobody in any frame: an error, nothing written
+    empty = write_plain_capture(tmp_path / "empty", frames=1, person_in=[False])
+    with pytest.raises(FZError, match="found nobody in any of the 1 frames"):
+        import_capture(empty.root, tmp_path / "none", RedDetector())
+    assert not (tmp_path / "none").exists() and not list(tmp_path.glob(".none*"))
+    # through the command line: bad usage of the detector name is exit 1 and names it
+    assert main(["capture", "import", str(cap.root), "--out", str(tmp_path / "x"), "--detector", "nope"]) == 1
+    assert "unknown detector 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("problem, match", [
+    ("no_intrinsics", "intrinsics.json: file not found"),
+    ("bad_key", "missing key 'color.fy'"),
+    ("count", "color/ has 2 frames and depth/ has 1"),
+    ("color_size", "colour image is 100x80, intrinsics.json says 320x240"),
+    ("depth_size", "depth image is 80x60, expected 160x120"),
+    ("no_scale", "needs 'depth_scale'"),
+    ("depth_8bit", "depth PNG must be single-channel 16-bit"),
+    ("unregistered_aspect", "no 'depth' camera"),
+])
+def test_bad_captures_are_refused_naming_the_file(tmp_path, problem, match):
+    import cv2
+
+    cap = write_plain_capture(tmp_path / "cap", frames=2)
+    intr_path = cap.root / "intrinsics.json"
+    intr = json.loads(intr_path.read_text())
+    if problem == "no_intrinsics":
+        intr_path.unlink()
+    elif problem == "bad_key":
+        del intr["color"]["fy"]
+        intr_path.write_text(json.dumps(intr))
+    elif problem == "count":
+        (cap.root / "depth" / "0001.png").rename(cap.root / "depth" / "other.png")
+        (cap.root / "depth" / "other.png").unlink()
+    elif problem == "color_size":
+        assert cv2.imwrite(str(cap.root / "color" / "0001.png"), np.zeros((80, 100, 3), np.uint8))
+    elif problem == "depth_size":
+        assert cv2.imwrite(str(cap.root / "depth" / "0001.png"), np.zeros((60, 80), np.uint16))
+    elif problem == "no_scale":
+        del intr["depth_scale"]
+        intr_path.write_text(json.dumps(intr))
+    elif problem == "depth_8bit":
+        assert cv2.imwrite(str(cap.root / "depth" / "0000.png"), np.zeros((120, 160), np.uint8))
+    elif problem == "unregistered_aspect":
+        for p in (cap.root / "depth").glob("*.png"):
+            assert cv2.imwrite(str(p), np.zeros((100, 160), np.uint16))
+    with pytest.raises(InputFileError, match=match):
+        import_capture(cap.root, tmp_path / "data", RedDetector())
+    assert not (tmp_path / "data").exists() and not list(tmp_path.glob(".data*"))
+
+
+def test_output_is_never_overwritten_unasked_and_a_cancel_leaves_nothing(tmp_path):
+    cap = write_plain_capture(tmp_path / "cap", frames=2)
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "keep.txt").write_text("mine")
+    with pytest.raises(FZError, match="not empty"):
+        import_capture(cap.root, tmp_path / "data", RedDetector())
+    assert (tmp_path / "data" / "keep.txt").read_text() == "mine"
+    calls = []
+    with pytest.raises(ImportCancelled):
+        import_capture(cap.root, tmp_path / "new", RedDetector(), should_stop=lambda: len(calls) > 0,
+                       progress=lambda i, n, m: calls.append(i))
+    assert calls == [1] and not (tmp_path / "new").exists() and not list(tmp_path.glob(".new*"))
+    with pytest.raises(ParameterError, match="scene name"):
+        import_capture(cap.root, tmp_path / "new", RedDetector(), scene="My_Room1")
+
+
+def test_scene_none_writes_a_floor_and_says_to_fit_smplify_d(tmp_path):
+    cap = write_plain_capture(tmp_path / "cap", frames=1)
+    report = import_capture(cap.root, tmp_path / "data", RedDetector(), scene_mode="none")
+    assert any("smplify-d" in n for n in report.notes)
+    ds = ProxDataset(tmp_path / "data")
+    scene = ds.load_scene("Capture")
+    assert scene.vertices[:, 2].max() == pytest.approx(0.0, abs=1e-6)  # only the floor slab
+    assert ds.cam2world("Capture")[2, 3] == pytest.approx(CAM_HEIGHT, abs=0.02)
+
+
+def _write_mesh(path, V, F):
+    import trimesh
+
+    trimesh.Trimesh(V, F, process=False).export(path)
+
+
+@pytest.mark.slow  # the alignment search takes about 10 s
+def test_user_mesh_is_aligned_by_icp_and_a_wrong_one_refused(tmp_path):
+    cap = write_plain_capture(tmp_path / "cap", frames=1)
+    V, F = room_mesh(with_person=False)
+    # the user's scan lives in its own frame: turned 70 degrees about z and shifted on the floor
+    a = np.deg2rad(70)
+    M = np.eye(4)
+    M[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    M[:3, 3] = [1.5, -0.7, 0.0]
+    _write_mesh(tmp_path / "room.ply", V @ M[:3, :3].T + M[:3, 3], F)
+    report = import_capture(cap.root, tmp_path / "data", RedDetector(), scene_mode="mesh",
+                            scene_mesh=tmp_path / "room.ply")
+    assert report.alignment["rms_m"] < 0.02 and report.alignment["inlier_fraction"] > 0.9
+    c2w = ProxDataset(tmp_path / "data").cam2world("Capture")
+    expected = M @ true_cam2world()
+    assert np.abs(c2w[:3, 3] - expected[:3, 3]).max() < 0.05
+    assert np.degrees(np.arccos(np.clip((np.trace(c2w[:3, :3].T @ expected[:3, :3]) - 1) / 2, -1, 1))) < 2.0
+    # a mesh of another room (a box 10 m away) does not align: refused naming the mesh
+    import trimesh
+
+    other = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    _write_mesh(tmp_path / "other.ply", np.asarray(other.vertices) + [0, 0, 0.5], np.asarray(other.faces))
+    with pytest.raises(InputFileError, match="other.ply: the scene mesh does not align"):
+        import_capture(cap.root, tmp_path / "data2", RedDetector(), scene_mode="mesh", scene_mesh=tmp_path / "other.ply")
+    assert not (tmp_path / "data2").exists()
+    shutil.rmtree(tmp_path / "data")
