@@ -3,11 +3,11 @@
 A segmentation network paints the person through whatever hides them (a table in front of the
 legs, a chair back) and bleeds a few pixels around them; the body scan would then hold
 furniture. Here the depth pixels on the mask are split at depth edges into smooth pieces, and
-only the pieces that hold one of the confident keypoints are kept; a piece held only by a limb's
-keypoint must also not be a small part of a surface that reaches well off the mask. So the table
-top in front of the lap goes (a step in depth from the body, and most of the table is off the
-mask, though the occluded knee is painted on it), the shins seen below it stay (they hold the
-ankles and end at depth edges).
+only the pieces that hold one of the confident keypoints are kept; a piece held only by a knee,
+an elbow, an eye or an ear must also end at depth edges rather than go on smoothly past the mask's border. So the
+table top in front of the lap goes (a step in depth from the body, and the table goes on past
+the mask, though the occluded knee is painted on it), the shins seen below it stay (they hold
+the ankles, and the floor behind them is a step away except where the feet stand).
 
 Frames: the depth image and the colour image of the written (distortion-free) cameras.
 """
@@ -24,8 +24,11 @@ EDGE_M = 0.04  # a step between neighbouring depth pixels larger than this (plus
 EDGE_REL = 0.02
 SEED_CONF = 0.3  # keypoints at least this confident seed the person's pieces
 SEED_RADIUS_PX = 12  # colour pixels around a keypoint that count as on it
-LIMB_MIN_ON_MASK = 0.4  # a limb's smooth surface must lie at least this much on the mask
-TORSO = (0, 1, 2, 5, 8, 9, 12)  # BODY_25 nose, neck, shoulders, hips: their pieces are always kept
+LIMB_MAX_CONTINUATION = 0.5  # a limb's piece whose depth goes on smoothly off the mask on more of its edge is furniture
+# BODY_25 nose, neck, shoulders, hips, wrists, ankles and feet: their pieces are always kept. The
+# knees, elbows, eyes and ears are the ones a detector puts on what hides them (a knee behind a
+# table lands on the table top; an ear on the wall beside the head), so theirs are tested.
+ALWAYS_KEPT = (0, 1, 2, 4, 5, 7, 8, 9, 11, 12, 14, 19, 20, 21, 22, 23, 24)
 SPLAT_PX = 4  # colour pixels each kept depth pixel covers, about the depth-to-colour pixel ratio
 
 
@@ -39,6 +42,25 @@ def _project(depth_m: np.ndarray, depth_cam: Pinhole, depth_to_color: np.ndarray
     u = np.where(ok, u, 0).astype(np.int64)
     v = np.where(ok, v, 0).astype(np.int64)
     return u, v, ok
+
+
+def _continues_off_mask(piece: np.ndarray, z: np.ndarray, limit: np.ndarray, on_mask: np.ndarray) -> float:
+    """The fraction of the off-mask depth pixels around ``piece`` ((H, W) bool) whose depth goes on
+    smoothly from the piece's: near 1 for furniture the mask was painted over (the table top goes
+    on past the mask's edge), low for a body part (the background behind it is a step away; only
+    where a foot stands on the floor does the depth go on)."""
+    # 3 to 8 depth pixels out: past the few pixels by which a segmentation mask misses a limb's edge
+    p8 = piece.astype(np.uint8)
+    ring = (cv2.dilate(p8, np.ones((17, 17), np.uint8)) > 0) & ~(cv2.dilate(p8, np.ones((7, 7), np.uint8)) > 0)
+    ring &= ~on_mask & (z > 0)
+    if not ring.any():
+        return 0.0
+    zp = np.where(piece, z, 0.0).astype(np.float32)
+    ksize = (19, 19)
+    total = cv2.boxFilter(zp, -1, ksize, normalize=False)
+    count = cv2.boxFilter(piece.astype(np.float32), -1, ksize, normalize=False)
+    near = total[ring] / np.maximum(count[ring], 1e-6)
+    return float(np.mean(np.abs(z[ring] - near) < 2 * limit[ring]))
 
 
 def refine_mask(det: Detection, depth_m: np.ndarray, depth_cam: Pinhole, depth_to_color: np.ndarray,
@@ -65,7 +87,6 @@ def refine_mask(det: Detection, depth_m: np.ndarray, depth_cam: Pinhole, depth_t
     n, labels = cv2.connectedComponents(region, connectivity=4)
     flat = labels.reshape(-1)
     keep_labels: set[int] = set()
-    whole = None
     for i, (x, y, c) in enumerate(det.keypoints):
         if c < SEED_CONF:
             continue
@@ -74,16 +95,11 @@ def refine_mask(det: Detection, depth_m: np.ndarray, depth_cam: Pinhole, depth_t
         hit = ok & (flat > 0)
         hit[hit] = seed[v[hit], u[hit]] > 0
         for lab in np.unique(flat[hit]):
-            if i in TORSO:
+            if i in ALWAYS_KEPT:
                 keep_labels.add(int(lab))
                 continue
-            # a limb piece that is a small part of a larger smooth surface reaching well off the
-            # mask is furniture the mask was painted over (a table top in front of the knees)
-            if whole is None:
-                whole = cv2.connectedComponents((smooth & (z > 0)).astype(np.uint8), connectivity=4)[1].reshape(-1)
-            surface = np.bincount(whole[flat == lab]).argmax()
-            on_surface = whole == surface
-            if np.count_nonzero(on_surface & on_mask) >= LIMB_MIN_ON_MASK * np.count_nonzero(on_surface):
+            if int(lab) not in keep_labels and _continues_off_mask(labels == lab, z, limit, on_mask.reshape(h, w)) \
+                    < LIMB_MAX_CONTINUATION:
                 keep_labels.add(int(lab))
     if not keep_labels:
         return det.mask
