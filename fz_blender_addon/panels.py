@@ -67,6 +67,7 @@ class FZ_PT_import(_FZPanel, bpy.types.Panel):
         row = col.row(align=True)
         row.enabled = has_data
         row.operator("fz.import_frame", text="Import Frame", icon="POINTCLOUD_DATA")
+        col.operator("fz.import_capture", text="Import Capture...", icon="OUTLINER_OB_CAMERA")
 
 
 def _job_status(layout) -> bool:

@@ -6,9 +6,10 @@ failure leaves nothing behind. Long ones (fits, regions, the figure) run through
 ``job_operator.JobOperator``: modal with progress and Esc in the interface, synchronous in
 background mode.
 """
-from . import export_result, fit, import_frame, import_scene, regions, render_figure  # noqa: F401
+from . import export_result, fit, import_capture, import_frame, import_scene, regions, render_figure  # noqa: F401
 
 CLASSES = (
+    *import_capture.CLASSES,
     import_scene.FZ_OT_import_scene,
     import_frame.FZ_OT_import_frame,
     *fit.CLASSES,
