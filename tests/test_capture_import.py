@@ -1,6 +1,7 @@
 """``fz capture import``: a plain capture folder in, a PROX-layout dataset out, with known answers
 from ray-cast captures (tests/capture_fixtures.py): the person's scan lies on the person, the
-floor is z = 0 with the camera at its true height, bad captures get errors naming the file."""
+floor is z = 0 with the camera at its true height, bad captures get errors naming the file.
+The imports that write a whole dataset are marked slow; the refusals stay in the fast tier."""
 from __future__ import annotations
 
 import json
@@ -55,6 +56,7 @@ def _check_dataset(out, frames: int):
     return ds
 
 
+@pytest.mark.slow  # writes a dataset (a few seconds)
 def test_registered_capture_round_trip(tmp_path):
     cap = write_plain_capture(tmp_path / "cap", frames=2)
     report = import_capture(cap.root, tmp_path / "data", RedDetector())
@@ -78,12 +80,14 @@ def test_registered_capture_round_trip(tmp_path):
     assert np.mean(_box_distance(p_true) < 0.02) < 0.01
 
 
+@pytest.mark.slow  # writes a dataset (a few seconds)
 def test_depth_not_registered_to_colour(tmp_path):
     cap = write_plain_capture(tmp_path / "cap", frames=1, registered=False)
     import_capture(cap.root, tmp_path / "data", RedDetector())
     _check_dataset(tmp_path / "data", 1)
 
 
+@pytest.mark.slow  # writes a dataset (a few seconds)
 def test_frame_without_person_is_reported_and_the_rest_imported(tmp_path, capsys):
     from core.cli import main
 
@@ -159,6 +163,7 @@ def test_output_is_never_overwritten_unasked_and_a_cancel_leaves_nothing(tmp_pat
         import_capture(cap.root, tmp_path / "new", RedDetector(), scene="My_Room1")
 
 
+@pytest.mark.slow  # writes a dataset (a few seconds)
 def test_scene_none_writes_a_floor_and_says_to_fit_smplify_d(tmp_path):
     cap = write_plain_capture(tmp_path / "cap", frames=1)
     report = import_capture(cap.root, tmp_path / "data", RedDetector(), scene_mode="none")
@@ -201,3 +206,30 @@ def test_user_mesh_is_aligned_by_icp_and_a_wrong_one_refused(tmp_path):
         import_capture(cap.root, tmp_path / "data2", RedDetector(), scene_mode="mesh", scene_mesh=tmp_path / "other.ply")
     assert not (tmp_path / "data2").exists()
     shutil.rmtree(tmp_path / "data")
+
+
+@pytest.mark.slow  # writes a dataset (a few seconds)
+def test_record3d_r3d_file_is_imported(tmp_path):
+    """A Record3D export (zip: metadata JSON with column-major K, rgbd/<i>.jpg, LZFSE float32 depth)
+    made from the ray-cast capture imports like the folder it came from."""
+    import zipfile
+
+    import cv2
+
+    lzfse = pytest.importorskip("lzfse")
+    cap = write_plain_capture(tmp_path / "cap", frames=1)
+    K = cap.color_K
+    meta = {"w": 320, "h": 240, "dw": 160, "dh": 120, "K": K.T.reshape(-1).tolist(), "fps": 30}
+    with zipfile.ZipFile(tmp_path / "take.r3d", "w") as z:
+        z.writestr("metadata", json.dumps(meta))
+        rgb = cv2.imread(str(cap.root / "color" / "0000.png"))
+        z.writestr("rgbd/0.jpg", cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, 98])[1].tobytes())
+        depth = cv2.imread(str(cap.root / "depth" / "0000.png"), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000
+        z.writestr("rgbd/0.depth", lzfse.compress(depth.tobytes()))
+    report = import_capture(tmp_path / "take.r3d", tmp_path / "data", RedDetector())
+    assert report.frames == ["frame_00001"]
+    _check_dataset(tmp_path / "data", 1)
+    assert not list(tmp_path.glob(".data*"))  # the unpacked frames are gone
+    (tmp_path / "bad.r3d").write_bytes(b"not a zip")
+    with pytest.raises(InputFileError, match="not a Record3D .r3d file"):
+        import_capture(tmp_path / "bad.r3d", tmp_path / "data2", RedDetector())

@@ -123,7 +123,8 @@ def import_capture(src, out, detector: PersonDetector, scene: str = "Capture", r
                    progress: Callable[[int, int, str], None] | None = None,
                    should_stop: Callable[[], bool] | None = None, mesh_stride: int = 2,
                    refine: bool = True) -> ImportReport:
-    """Import the capture folder ``src`` into a new PROX-layout dataset ``out``.
+    """Import the capture folder ``src`` (or a Record3D ``.r3d`` file) into a new PROX-layout
+    dataset ``out``.
 
     detector: finds the person (``core.capture.detector``). scene_mode: ``"capture"`` (the room
     from the capture's own depth), ``"mesh"`` (``scene_mesh``, a .ply / .obj in metres, z up,
@@ -138,10 +139,23 @@ def import_capture(src, out, detector: PersonDetector, scene: str = "Capture", r
     if scene_mode == "mesh" and scene_mesh is None:
         raise ParameterError("scene mode 'mesh' needs a mesh file (--scene-mesh)")
     rec = check_names(scene, recording)
-    if not src.is_dir():
-        raise InputFileError(src, "capture folder not found")
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise FZError(f"{out}: output folder is not empty (pass --overwrite to replace it)")
+    if src.suffix.lower() == ".r3d" and src.is_file():  # Record3D: unpacked beside OUT, then imported
+        from .record3d import r3d_to_plain
+
+        out.parent.mkdir(parents=True, exist_ok=True)
+        unpacked = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.r3d-"))
+        try:
+            r3d_to_plain(src, unpacked)
+            report = import_capture(unpacked, out, detector, scene, recording, scene_mode, scene_mesh, overwrite,
+                                    progress, should_stop, mesh_stride, refine)
+        finally:
+            shutil.rmtree(unpacked, ignore_errors=True)
+        return report
+    if not src.is_dir():
+        raise InputFileError(src, "capture folder not found (a folder with color/, depth/, intrinsics.json, "
+                                  "or a Record3D .r3d file)")
     mesh = read_mesh_file(scene_mesh) if scene_mode == "mesh" else None
     intr = layout.read_intrinsics(src / "intrinsics.json")
     pairs = layout.pair_frames(src)

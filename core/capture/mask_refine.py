@@ -18,7 +18,7 @@ import numpy as np
 
 from .detector import Detection
 from .layout import Pinhole
-from .room import depth_points
+from .room import depth_points, dilate_mask
 
 EDGE_M = 0.04  # a step between neighbouring depth pixels larger than this (plus EDGE_REL * z) is an edge
 EDGE_REL = 0.02
@@ -90,10 +90,8 @@ def refine_mask(det: Detection, depth_m: np.ndarray, depth_cam: Pinhole, depth_t
     for i, (x, y, c) in enumerate(det.keypoints):
         if c < SEED_CONF:
             continue
-        seed = np.zeros((color_cam.height, color_cam.width), np.uint8)
-        cv2.circle(seed, (int(round(x)), int(round(y))), SEED_RADIUS_PX, (1,), -1)
-        hit = ok & (flat > 0)
-        hit[hit] = seed[v[hit], u[hit]] > 0
+        # depth pixels landing within SEED_RADIUS_PX colour pixels of the keypoint
+        hit = ok & (flat > 0) & ((u - x) ** 2 + (v - y) ** 2 <= SEED_RADIUS_PX ** 2)
         for lab in np.unique(flat[hit]):
             if i in ALWAYS_KEPT:
                 keep_labels.add(int(lab))
@@ -107,7 +105,6 @@ def refine_mask(det: Detection, depth_m: np.ndarray, depth_cam: Pinhole, depth_t
     # edge pixels of the person (cut off above) rejoin when they touch a kept piece
     kept_img = cv2.dilate(kept.reshape(h, w).astype(np.uint8), np.ones((3, 3), np.uint8)).reshape(-1) > 0
     kept = kept_img & on_mask & ok
-    splat: np.ndarray = np.zeros((color_cam.height, color_cam.width), np.uint8)
-    splat[v[kept], u[kept]] = 1
-    splat = cv2.dilate(splat, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * SPLAT_PX + 1, 2 * SPLAT_PX + 1)))
-    return det.mask & (splat > 0)
+    splat = np.zeros((color_cam.height, color_cam.width), bool)
+    splat[v[kept], u[kept]] = True
+    return det.mask & dilate_mask(splat, SPLAT_PX)

@@ -29,13 +29,26 @@ def depth_points(depth_m: np.ndarray, cam: Pinhole) -> np.ndarray:
     return np.stack([(u - cam.cx) / cam.fx * d, (v - cam.cy) / cam.fy * d, d], axis=-1)
 
 
+def dilate_mask(mask: np.ndarray, radius: int) -> np.ndarray:
+    """(H, W) bool or uint8 mask dilated by a disc of ``radius`` pixels, computed on the mask's
+    bounding box only (a person covers a small part of a 1920x1080 image). Returns (H, W) bool."""
+    m = np.asarray(mask).astype(bool)
+    out = np.zeros(m.shape, bool)
+    ys, xs = np.nonzero(m)
+    if len(ys) == 0:
+        return out
+    y0, y1 = max(ys.min() - radius, 0), min(ys.max() + radius + 1, m.shape[0])
+    x0, x1 = max(xs.min() - radius, 0), min(xs.max() + radius + 1, m.shape[1])
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    out[y0:y1, x0:x1] = cv2.dilate(m[y0:y1, x0:x1].astype(np.uint8), kernel) > 0
+    return out
+
+
 def person_in_depth(depth_m: np.ndarray, depth_cam: Pinhole, depth_to_color: np.ndarray,
                     mask_color: np.ndarray, color_cam: Pinhole, dilate_px: int = PERSON_DILATE_PX) -> np.ndarray:
     """(H, W) bool: depth pixels whose point lands on the (dilated) colour person mask.
     depth_m on ``depth_cam``, mask_color (H', W') bool on ``color_cam`` (both distortion-free)."""
-    m: np.ndarray = mask_color.astype(np.uint8)
-    if dilate_px > 0:
-        m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1)))
+    m = dilate_mask(mask_color, dilate_px) if dilate_px > 0 else np.asarray(mask_color, bool)
     p = depth_points(depth_m, depth_cam).reshape(-1, 3) @ depth_to_color[:3, :3].T + depth_to_color[:3, 3]
     out = np.zeros(depth_m.size, bool)
     ok = (depth_m.reshape(-1) > 0) & (p[:, 2] > 1e-3)
