@@ -233,3 +233,31 @@ def test_record3d_r3d_file_is_imported(tmp_path):
     (tmp_path / "bad.r3d").write_bytes(b"not a zip")
     with pytest.raises(InputFileError, match="not a Record3D .r3d file"):
         import_capture(tmp_path / "bad.r3d", tmp_path / "data2", RedDetector())
+
+
+def test_floor_is_the_lowest_level_even_below_a_bigger_bed():
+    """RANSAC floor on points (camera frame, y down): a bed top 0.55 m above the floor holding
+    three times its points, a wall; the floor is found at the camera's true height, 1.6 m."""
+    from core.capture.room import cam2world_from_floor, find_floor
+
+    rng = np.random.default_rng(1)
+    up = np.array([0.0, -np.cos(0.3), -np.sin(0.3)])  # the camera pitched down by 0.3 rad
+    e1 = np.cross(up, [1.0, 0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+
+    def plane(height_below_camera, n, half):
+        a, b = rng.uniform(-half, half, (2, n))
+        c = np.array([0.0, 0.0, 3.0])
+        c = c - (c @ up + height_below_camera) * up  # a point on the level
+        return c + a[:, None] * e1 + b[:, None] * e2 + rng.normal(0, 0.005, (n, 1)) * up
+
+    floor = plane(1.6, 3000, 2.0)
+    bed = plane(1.6 - 0.55, 9000, 1.0)
+    wall = np.c_[rng.uniform(-2, 2, 4000), rng.uniform(-1.5, 1.5, 4000), np.full(4000, 4.5)]
+    f = find_floor(np.concatenate([floor, bed, wall]), rng=np.random.default_rng(0))
+    assert f.offset == pytest.approx(1.6, abs=0.01)
+    assert np.degrees(np.arccos(f.normal @ up)) < 1.0
+    T = cam2world_from_floor(f)
+    assert T[2, 3] == pytest.approx(1.6, abs=0.01)
+    assert np.abs((np.c_[floor, np.ones(len(floor))] @ T.T)[:, 2]).max() < 0.05  # the floor points at z = 0

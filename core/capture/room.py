@@ -18,7 +18,9 @@ from .layout import Pinhole
 PERSON_DILATE_PX = 9  # colour pixels around the person mask that never count as room
 SLAB_THICKNESS_M = 0.3  # the room surface is closed into a slab this deep behind it (a signed distance needs a closed mesh)
 FLOOR_INLIER_M = 0.03
-FLOOR_MAX_TILT_DEG = 40.0  # the floor's normal is within this of the camera's up (-y)
+FLOOR_MAX_TILT_DEG = 40.0
+FLOOR_PARALLEL_DEG = 6.0
+FLOOR_MIN_SHARE = 0.2  # a floor holds at least this share of the biggest horizontal plane's points (a bed can be bigger)  # the floor's normal is within this of the camera's up (-y)
 
 
 def depth_points(depth_m: np.ndarray, cam: Pinhole) -> np.ndarray:
@@ -135,8 +137,9 @@ class Floor:
 def find_floor(points: np.ndarray, rng=None, iterations: int = 600, inlier_m: float = FLOOR_INLIER_M,
                max_tilt_deg: float = FLOOR_MAX_TILT_DEG) -> Floor:
     """RANSAC for the floor among (N, 3) room points (colour camera frame, metres): of the planes
-    tilted at most ``max_tilt_deg`` from the camera's up (-y) with at least half the best plane's
-    inliers, those within 15 cm of the lowest (furthest below the camera), and of these the one
+    tilted at most ``max_tilt_deg`` from the camera's up (-y) parallel (within 6 degrees) to the
+    one with the most inliers and holding at least a fifth as many (and 3 % of the points), those
+    within 15 cm of the lowest (furthest below the camera), and of these the one
     with the most inliers; refined by least squares on its inliers.
     ``FZError`` when no such plane holds 3 % of the points."""
     rng = np.random.default_rng(0) if rng is None else rng
@@ -166,8 +169,10 @@ def find_floor(points: np.ndarray, rng=None, iterations: int = 600, inlier_m: fl
         cands.append((count, off, n))
     if not cands:
         raise FZError("no floor found: no near-horizontal plane below the camera in the depth")
-    best = max(c[0] for c in cands)
-    big = [c for c in cands if c[0] >= 0.5 * best]
+    best, _, n_best = max(cands, key=lambda c: c[0])
+    # levels parallel to the biggest horizontal plane (a floor, a bed, a table top are)
+    big = [c for c in cands if c[0] >= max(FLOOR_MIN_SHARE * best, 0.03 * len(pts))
+           and c[2] @ n_best > np.cos(np.deg2rad(FLOOR_PARALLEL_DEG))]
     lowest = max(c[1] for c in big)
     # the lowest large level (not a table top), and on it the plane that holds the most points
     count, off, n = max((c for c in big if c[1] > lowest - 0.15), key=lambda c: c[0])
