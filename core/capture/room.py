@@ -19,7 +19,6 @@ PERSON_DILATE_PX = 9  # colour pixels around the person mask that never count as
 SLAB_THICKNESS_M = 0.3  # the room surface is closed into a slab this deep behind it (a signed distance needs a closed mesh)
 FLOOR_INLIER_M = 0.03
 FLOOR_MAX_TILT_DEG = 40.0
-FLOOR_PARALLEL_DEG = 6.0
 FLOOR_MIN_SHARE = 0.2  # a floor holds at least this share of the biggest horizontal plane's points (a bed can be bigger)  # the floor's normal is within this of the camera's up (-y)
 
 
@@ -137,10 +136,9 @@ class Floor:
 def find_floor(points: np.ndarray, rng=None, iterations: int = 600, inlier_m: float = FLOOR_INLIER_M,
                max_tilt_deg: float = FLOOR_MAX_TILT_DEG) -> Floor:
     """RANSAC for the floor among (N, 3) room points (colour camera frame, metres): of the planes
-    tilted at most ``max_tilt_deg`` from the camera's up (-y) parallel (within 6 degrees) to the
-    one with the most inliers and holding at least a fifth as many (and 3 % of the points), those
-    within 15 cm of the lowest (furthest below the camera), and of these the one
-    with the most inliers; refined by least squares on its inliers.
+    tilted at most ``max_tilt_deg`` from the camera's up (-y) the one with the most inliers, then
+    the lowest level parallel to it (a histogram of the points' heights along its normal) that
+    holds at least a fifth as many points (and 3 % of all); refined by least squares on its inliers.
     ``FZError`` when no such plane holds 3 % of the points."""
     rng = np.random.default_rng(0) if rng is None else rng
     pts = np.asarray(points, np.float64)
@@ -169,15 +167,24 @@ def find_floor(points: np.ndarray, rng=None, iterations: int = 600, inlier_m: fl
         cands.append((count, off, n))
     if not cands:
         raise FZError("no floor found: no near-horizontal plane below the camera in the depth")
-    best, _, n_best = max(cands, key=lambda c: c[0])
-    # levels parallel to the biggest horizontal plane (a floor, a bed, a table top are)
-    big = [c for c in cands if c[0] >= max(FLOOR_MIN_SHARE * best, 0.03 * len(pts))
-           and c[2] @ n_best > np.cos(np.deg2rad(FLOOR_PARALLEL_DEG))]
-    lowest = max(c[1] for c in big)
-    # the lowest large level (not a table top), and on it the plane that holds the most points
-    count, off, n = max((c for c in big if c[1] > lowest - 0.15), key=lambda c: c[0])
-    if count < 0.03 * len(pts):
-        raise FZError(f"no floor found: the best horizontal plane holds {count} of {len(pts)} room points")
+    best, off, n = max(cands, key=lambda c: c[0])
+    if best < 0.03 * len(pts):
+        raise FZError(f"no floor found: the best horizontal plane holds {best} of {len(pts)} room points")
+    # levels parallel to the biggest horizontal plane (a floor, a bed, a table top are): a histogram
+    # of the points' depth below the camera along its normal; the floor is the lowest level that
+    # holds a fifth of its points (and 3 % of all). A small floor seen past a big bed is rarely
+    # hit by three random samples, so it is looked for this way, not among the RANSAC planes.
+    depth_below = -(pts @ n)
+    bins = np.arange(off - 3.0, depth_below.max() + inlier_m, inlier_m)
+    if len(bins) > 2:
+        hist, edges = np.histogram(depth_below, bins=bins)
+        counts = hist + np.r_[hist[1:], 0]  # two bins together: a level straddling a bin edge
+        need = max(FLOOR_MIN_SHARE * best, 0.03 * len(pts))
+        levels = np.flatnonzero(counts >= need)
+        if len(levels) and edges[levels[-1]] + inlier_m > off + 0.1:
+            i = levels[-1]
+            sel = (depth_below >= edges[i]) & (depth_below < edges[i] + 2 * inlier_m)
+            off = float(np.median(depth_below[sel]))
     for band in (inlier_m, 0.7 * inlier_m, 0.5 * inlier_m, 0.5 * inlier_m):  # least squares on a narrowing band
         inl = pts[np.abs(pts @ n + off) < band]
         c0 = inl.mean(0)
