@@ -88,7 +88,7 @@ def test_depth_not_registered_to_colour(tmp_path):
 
 
 @pytest.mark.slow  # writes a dataset (a few seconds)
-def test_frame_without_person_is_reported_and_the_rest_imported(tmp_path, capsys):
+def test_frame_without_person_is_reported_and_the_rest_imported(tmp_path, capsys, monkeypatch):
     from core.cli import main
 
     cap = write_plain_capture(tmp_path / "cap", frames=3, person_in=[True, False, True])
@@ -104,6 +104,14 @@ def test_frame_without_person_is_reported_and_the_rest_imported(tmp_path, capsys
     # through the command line: bad usage of the detector name is exit 1 and names it
     assert main(["capture", "import", str(cap.root), "--out", str(tmp_path / "x"), "--detector", "nope"]) == 1
     assert "unknown detector 'nope'" in capsys.readouterr().err
+    # a frame left out: exit 3, the frame named
+    import core.capture.choose_detector as chooser
+
+    monkeypatch.setattr(chooser, "load_detector", lambda name: RedDetector())
+    assert main(["capture", "import", str(cap.root), "--out", str(tmp_path / "cli")]) == 3
+    captured = capsys.readouterr()
+    assert "0001: no person found by the red detector (frame left out)" in captured.err
+    assert "2 of 3 frames imported" in captured.out and "fz fit --data" in captured.out
 
 
 @pytest.mark.parametrize("problem, match", [
