@@ -80,8 +80,8 @@ class FarDepth:
 
 def depth_mesh(depth_m: np.ndarray, cam: Pinhole, stride: int = 2,
                thickness: float = SLAB_THICKNESS_M) -> tuple[np.ndarray, np.ndarray]:
-    """A closed mesh of a depth image: the visible surface (neighbouring pixels joined where their
-    depths agree), a copy ``thickness`` metres further along each ray, and walls along the open
+    """A closed mesh of a depth image: the visible surface (2x2 pixel quads whose depths agree, none
+    touching another at a corner only), a copy ``thickness`` metres further along each ray, and walls along the open
     edges, so inside = just behind the surface.
 
     Returns ((V, 3) float32 vertices, camera frame, metres; (F, 3) int64 faces, outward normals).
@@ -98,8 +98,19 @@ def depth_mesh(depth_m: np.ndarray, cam: Pinhole, stride: int = 2,
         z = np.stack([dz[i] for i in ids])
         return np.all(z > 0, axis=0) & (z.max(0) - z.min(0) < 0.03 + 0.04 * z.max(0))
 
+    # whole quads of 4 valid, depth-consistent pixels; where two quads touch only at a corner the
+    # surface is pinched there (and its walls would share an edge among 4 faces), so one goes
+    quad = ok(a, b, c, e).reshape(h - 1, w - 1)
+    for _ in range(8):
+        d1 = quad[:-1, :-1] & quad[1:, 1:] & ~quad[:-1, 1:] & ~quad[1:, :-1]
+        d2 = quad[:-1, 1:] & quad[1:, :-1] & ~quad[:-1, :-1] & ~quad[1:, 1:]
+        if not (d1.any() or d2.any()):
+            break
+        quad[:-1, :-1] &= ~d1
+        quad[:-1, 1:] &= ~d2
+    q = quad.reshape(-1)
     # (a, c, b) and (b, c, e): normals towards the camera (image x right, y down, z forward)
-    tris = np.concatenate([np.stack([a, c, b], 1)[ok(a, b, c)], np.stack([b, c, e], 1)[ok(b, c, e)]])
+    tris = np.concatenate([np.stack([a, c, b], 1)[q], np.stack([b, c, e], 1)[q]])
     if len(tris) == 0:
         raise FZError("the room has no surface (no depth outside the person in any frame)")
     used = np.unique(tris)
