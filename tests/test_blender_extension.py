@@ -63,7 +63,7 @@ def test_sidebar_panel(facts):
     assert reg["panel_props"] == ["data_root", "recording", "frames", "method"]
     assert reg["panel_bad_props"] == []
     # every button is an operator that exists, and the properties it sets exist on it
-    assert set(reg["panel_operators"]) == {"fz.import_scene", "fz.import_frame"}
+    assert set(reg["panel_operators"]) == {"fz.import_scene", "fz.import_frame", "fz.import_capture"}
     assert all(v["exists"] and v["props_ok"] for v in reg["panel_operators"].values()), reg["panel_operators"]
 
 
