@@ -178,7 +178,7 @@ def test_scan_surface_follows_the_body_model(model_file, anny_model):
 
     smplx = SMPLXBody(model_file)
     frame = SimpleNamespace(keypoints=None, scan_world=np.zeros((0, 3)))
-    prep = SimpleNamespace(camera=SimpleNamespace(center_world=np.zeros(3)))
+    prep = SimpleNamespace(camera=SimpleNamespace(center_world=np.zeros(3)), mesh_raycaster=lambda: None)
 
     def ctx(model, *sets):
         return make_context(frame, prep, model, load_config("smplify-d", list(sets)), [], np.random.default_rng(0))
