@@ -30,6 +30,7 @@ import numpy as np
 
 from ..data.atomic import atomic_write_bytes, atomic_write_json
 from ..data.prox import read_mesh_file
+from ..data.types import CameraIntrinsics
 from ..errors import FZError, InputFileError, ParameterError
 from . import layout, resample, room
 from .detector import PersonDetector, mask_png, openpose_doc
@@ -91,7 +92,7 @@ def _ply(vertices, faces) -> bytes:
     return data if isinstance(data, bytes) else str(data).encode()
 
 
-def _depth_camera(intr: layout.CaptureIntrinsics, depth_shape: tuple[int, int], first_depth: Path) -> layout.Pinhole:
+def _depth_camera(intr: layout.CaptureIntrinsics, depth_shape: tuple[int, int], first_depth: Path) -> CameraIntrinsics:
     """The depth camera: ``depth`` of intrinsics.json, or the colour camera at the depth size."""
     h, w = depth_shape
     if intr.depth is not None:
@@ -104,7 +105,7 @@ def _depth_camera(intr: layout.CaptureIntrinsics, depth_shape: tuple[int, int], 
         raise InputFileError(first_depth, f"depth image is {w}x{h} but the colour camera is {c.width}x{c.height} "
                                           "and intrinsics.json has no 'depth' camera: a depth image not "
                                           "registered to colour needs 'depth' and 'depth_to_color'")
-    return c.scaled_to(w, h)
+    return layout.scaled_to(c, w, h)
 
 
 def check_names(scene: str, recording: str | None) -> str:

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from ..data.calibration import read_json
+from ..data.types import CameraIntrinsics
 from ..errors import InputFileError
 
 COLOR_EXTS = (".jpg", ".jpeg", ".png")
@@ -27,29 +28,11 @@ DEPTH_EXTS = (".png", ".npy")
 MAX_FRAME_BYTES = 256 * 1024 * 1024  # a 4K float32 depth .npy is ~33 MB
 
 
-@dataclass
-class Pinhole:
-    """One camera: fx, fy, cx, cy pixels; width, height pixels; dist (5,) float64 OpenCV
-    (k1, k2, p1, p2, k3)."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-    dist: np.ndarray
-
-    @property
-    def K(self) -> np.ndarray:
-        """(3, 3) float64 camera matrix."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    def scaled_to(self, width: int, height: int) -> "Pinhole":
-        """The same camera at another resolution of the same field of view (pixel centres kept)."""
-        sx, sy = width / self.width, height / self.height
-        return Pinhole(self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5,
-                       int(width), int(height), self.dist.copy())
+def scaled_to(cam: CameraIntrinsics, width: int, height: int) -> CameraIntrinsics:
+    """The same camera at another resolution of the same field of view (pixel centres kept)."""
+    sx, sy = width / cam.width, height / cam.height
+    return CameraIntrinsics(cam.fx * sx, cam.fy * sy, (cam.cx + 0.5) * sx - 0.5, (cam.cy + 0.5) * sy - 0.5,
+                            int(width), int(height), cam.dist.copy())
 
 
 @dataclass
@@ -59,8 +42,8 @@ class CaptureIntrinsics:
     (depth camera frame -> colour camera frame, metres; identity when registered),
     depth_scale (metres per PNG unit; None when not given), path."""
 
-    color: Pinhole
-    depth: Pinhole | None
+    color: CameraIntrinsics
+    depth: CameraIntrinsics | None
     depth_to_color: np.ndarray
     depth_scale: float | None
     path: Path
@@ -77,7 +60,7 @@ def _number(obj: dict, key: str, path: Path, where: str, positive: bool = False)
     return float(v)
 
 
-def _pinhole(obj, path: Path, where: str) -> Pinhole:
+def _pinhole(obj, path: Path, where: str) -> CameraIntrinsics:
     if not isinstance(obj, dict):
         raise InputFileError(path, f"key '{where[:-1]}' must be an object with fx, fy, cx, cy, width, height")
     fx, fy = _number(obj, "fx", path, where, True), _number(obj, "fy", path, where, True)
@@ -93,7 +76,7 @@ def _pinhole(obj, path: Path, where: str) -> Pinhole:
     if dist.size > 5 or not np.all(np.isfinite(dist)):
         raise InputFileError(path, f"key '{where}distortion' must be up to 5 finite numbers (k1, k2, p1, p2, k3)")
     dist = np.concatenate([dist, np.zeros(5 - dist.size)])
-    return Pinhole(fx, fy, cx, cy, int(w), int(h), dist)
+    return CameraIntrinsics(fx, fy, cx, cy, int(w), int(h), dist)
 
 
 def read_intrinsics(path) -> CaptureIntrinsics:
@@ -179,7 +162,7 @@ def _bytes(path: Path) -> np.ndarray:
         raise InputFileError(path, f"cannot read ({e})") from e
 
 
-def read_color(path, cam: Pinhole) -> np.ndarray:
+def read_color(path, cam: CameraIntrinsics) -> np.ndarray:
     """A colour frame -> (H, W, 3) uint8 RGB of the colour camera's size; errors name the file."""
     path = Path(path)
     img = cv2.imdecode(_bytes(path), cv2.IMREAD_COLOR)

@@ -16,8 +16,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..data.types import CameraIntrinsics
 from .detector import Detection
-from .layout import Pinhole
 from .room import depth_points, dilate_mask
 
 EDGE_M = 0.04  # a step between neighbouring depth pixels larger than this (plus EDGE_REL * z) is an edge
@@ -32,7 +32,7 @@ ALWAYS_KEPT = (0, 1, 2, 4, 5, 7, 8, 9, 11, 12, 14, 19, 20, 21, 22, 23, 24)
 SPLAT_PX = 4  # colour pixels each kept depth pixel covers, about the depth-to-colour pixel ratio
 
 
-def _project(depth_m: np.ndarray, depth_cam: Pinhole, depth_to_color: np.ndarray, color_cam: Pinhole):
+def _project(depth_m: np.ndarray, depth_cam: CameraIntrinsics, depth_to_color: np.ndarray, color_cam: CameraIntrinsics):
     """(u, v) int64 colour pixel of every depth pixel (flat, row-major) and a (N,) bool of those in view."""
     p = depth_points(depth_m, depth_cam).reshape(-1, 3) @ depth_to_color[:3, :3].T + depth_to_color[:3, 3]
     z = np.where(p[:, 2] > 1e-3, p[:, 2], np.inf)
@@ -63,8 +63,8 @@ def _continues_off_mask(piece: np.ndarray, z: np.ndarray, limit: np.ndarray, on_
     return float(np.mean(np.abs(z[ring] - near) < 2 * limit[ring]))
 
 
-def refine_mask(det: Detection, depth_m: np.ndarray, depth_cam: Pinhole, depth_to_color: np.ndarray,
-                color_cam: Pinhole) -> np.ndarray:
+def refine_mask(det: Detection, depth_m: np.ndarray, depth_cam: CameraIntrinsics, depth_to_color: np.ndarray,
+                color_cam: CameraIntrinsics) -> np.ndarray:
     """(H', W') bool colour mask: ``det.mask`` where the depth belongs to a smooth piece that holds
     a confident keypoint. Falls back to ``det.mask`` when no keypoint lands on the depth."""
     h, w = depth_m.shape

@@ -16,8 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..data.types import COLOR_SIZE, DEPTH_SIZE
-from .layout import Pinhole
+from ..data.types import COLOR_SIZE, DEPTH_SIZE, CameraIntrinsics
 
 
 @dataclass
@@ -26,8 +25,8 @@ class Resampler:
     ``dst`` (distortion-free, target size), map_x, map_y (H', W') float32 source pixel per target
     pixel (-1 outside the source image)."""
 
-    src: Pinhole
-    dst: Pinhole
+    src: CameraIntrinsics
+    dst: CameraIntrinsics
     map_x: np.ndarray
     map_y: np.ndarray
 
@@ -42,17 +41,17 @@ class Resampler:
                          borderMode=cv2.BORDER_CONSTANT, borderValue=(0.0,))
 
 
-def target_camera(src: Pinhole, size: tuple[int, int]) -> Pinhole:
+def target_camera(src: CameraIntrinsics, size: tuple[int, int]) -> CameraIntrinsics:
     """The distortion-free pinhole of ``size`` (width, height) that sees what ``src`` sees,
     scaled uniformly (the whole source image fits) and centred."""
     tw, th = size
     s = min(tw / src.width, th / src.height)
     ox, oy = (tw - s * src.width) / 2.0, (th - s * src.height) / 2.0
-    return Pinhole(src.fx * s, src.fy * s, (src.cx + 0.5) * s - 0.5 + ox, (src.cy + 0.5) * s - 0.5 + oy,
+    return CameraIntrinsics(src.fx * s, src.fy * s, (src.cx + 0.5) * s - 0.5 + ox, (src.cy + 0.5) * s - 0.5 + oy,
                    int(tw), int(th), np.zeros(5))
 
 
-def make_resampler(src: Pinhole, size: tuple[int, int]) -> Resampler:
+def make_resampler(src: CameraIntrinsics, size: tuple[int, int]) -> Resampler:
     """Remap tables from ``src`` onto a ``size`` (width, height) distortion-free pinhole."""
     dst = target_camera(src, size)
     map_x, map_y = cv2.initUndistortRectifyMap(src.K, src.dist, np.eye(3), dst.K, (dst.width, dst.height), cv2.CV_32FC1)
@@ -62,15 +61,15 @@ def make_resampler(src: Pinhole, size: tuple[int, int]) -> Resampler:
     return Resampler(src, dst, map_x, map_y)
 
 
-def color_resampler(color: Pinhole) -> Resampler:
+def color_resampler(color: CameraIntrinsics) -> Resampler:
     return make_resampler(color, COLOR_SIZE)
 
 
-def depth_resampler(depth: Pinhole) -> Resampler:
+def depth_resampler(depth: CameraIntrinsics) -> Resampler:
     return make_resampler(depth, DEPTH_SIZE)
 
 
-def calibration_dicts(color_dst: Pinhole, depth_dst: Pinhole, depth_to_color: np.ndarray) -> tuple[dict, dict]:
+def calibration_dicts(color_dst: CameraIntrinsics, depth_dst: CameraIntrinsics, depth_to_color: np.ndarray) -> tuple[dict, dict]:
     """(Color.json, IR.json) in PROX's format for the resampled cameras; the common frame is the
     colour camera's, so IR ``view_mtx`` = inverse(depth_to_color)[:3]."""
     color_to_depth = np.linalg.inv(np.asarray(depth_to_color, dtype=np.float64))

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..data.types import CameraIntrinsics
 from ..errors import FZError
-from .layout import Pinhole
 
 PERSON_DILATE_PX = 9  # colour pixels around the person mask that never count as room
 SLAB_THICKNESS_M = 0.3  # the room surface is closed into a slab this deep behind it (a signed distance needs a closed mesh)
@@ -22,7 +22,7 @@ FLOOR_MAX_TILT_DEG = 40.0
 FLOOR_MIN_SHARE = 0.2  # a floor holds at least this share of the biggest horizontal plane's points (a bed can be bigger)  # the floor's normal is within this of the camera's up (-y)
 
 
-def depth_points(depth_m: np.ndarray, cam: Pinhole) -> np.ndarray:
+def depth_points(depth_m: np.ndarray, cam: CameraIntrinsics) -> np.ndarray:
     """(H, W) metres on a distortion-free pinhole -> (H, W, 3) float64 points, camera frame."""
     h, w = depth_m.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -45,8 +45,8 @@ def dilate_mask(mask: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
-def person_in_depth(depth_m: np.ndarray, depth_cam: Pinhole, depth_to_color: np.ndarray,
-                    mask_color: np.ndarray, color_cam: Pinhole, dilate_px: int = PERSON_DILATE_PX) -> np.ndarray:
+def person_in_depth(depth_m: np.ndarray, depth_cam: CameraIntrinsics, depth_to_color: np.ndarray,
+                    mask_color: np.ndarray, color_cam: CameraIntrinsics, dilate_px: int = PERSON_DILATE_PX) -> np.ndarray:
     """(H, W) bool: depth pixels whose point lands on the (dilated) colour person mask.
     depth_m on ``depth_cam``, mask_color (H', W') bool on ``color_cam`` (both distortion-free)."""
     m = dilate_mask(mask_color, dilate_px) if dilate_px > 0 else np.asarray(mask_color, bool)
@@ -78,7 +78,7 @@ class FarDepth:
         self.frames += 1
 
 
-def depth_mesh(depth_m: np.ndarray, cam: Pinhole, stride: int = 2,
+def depth_mesh(depth_m: np.ndarray, cam: CameraIntrinsics, stride: int = 2,
                thickness: float = SLAB_THICKNESS_M) -> tuple[np.ndarray, np.ndarray]:
     """A closed mesh of a depth image: the visible surface (2x2 pixel quads whose depths agree, none
     touching another at a corner only), a copy ``thickness`` metres further along each ray, and walls along the open
@@ -88,7 +88,7 @@ def depth_mesh(depth_m: np.ndarray, cam: Pinhole, stride: int = 2,
     """
     d = depth_m[::stride, ::stride].astype(np.float64)
     h, w = d.shape
-    sub = Pinhole(cam.fx / stride, cam.fy / stride, cam.cx / stride, cam.cy / stride, w, h, cam.dist)
+    sub = CameraIntrinsics(cam.fx / stride, cam.fy / stride, cam.cx / stride, cam.cy / stride, w, h, cam.dist)
     pts = depth_points(d, sub).reshape(-1, 3)
     idx = np.arange(h * w).reshape(h, w)
     a, b, c, e = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
