@@ -33,6 +33,19 @@ def _iou(a, b) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
 
 
+def synthetic_capture(root: Path, seed: int, scene_type: str, frames: int):
+    """A one-recording synthetic set under ``root/synth``, written as a plain capture
+    (``root/plain``: colour, depth, intrinsics) and imported by ``fz capture import`` with the
+    MediaPipe detector and the room from the capture (``root/data``). Returns (the synthetic
+    recording's name, the import's report)."""
+    cfg = dataclasses.replace(PRESETS["demo"], seed=seed, scene_types=(scene_type,), recordings_per_type=1,
+                              frames_per_recording=frames, previews=False)
+    generate(root / "synth", cfg, model=load_body_model("anny"), progress=False)
+    rec = ProxDataset(root / "synth").recordings()[0]
+    export_plain(root / "synth", rec, root / "plain")
+    return rec, import_capture(root / "plain", root / "data", load_detector("mediapipe"))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=3)
@@ -42,13 +55,8 @@ def main():
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        cfg = dataclasses.replace(PRESETS["demo"], seed=args.seed, scene_types=(args.scene_type,), recordings_per_type=1,
-                                  frames_per_recording=args.frames, previews=False)
-        generate(tmp / "synth", cfg, model=load_body_model("anny"), progress=False)
+        rec, report = synthetic_capture(tmp, args.seed, args.scene_type, args.frames)
         synth = ProxDataset(tmp / "synth")
-        rec = synth.recordings()[0]
-        export_plain(tmp / "synth", rec, tmp / "plain")
-        report = import_capture(tmp / "plain", tmp / "data", load_detector("mediapipe"))
         data = ProxDataset(tmp / "data")
         for d, r, out in ((tmp / "synth", rec, tmp / "fit_synth"), (tmp / "data", report.recording, tmp / "fit_capture")):
             assert fz(["fit", "--data", str(d), "--recording", r, "--method", args.method, "--out", str(out),

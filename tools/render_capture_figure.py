@@ -1,13 +1,11 @@
 """The picture of "Fit your own capture" (docs/capture_result.png): a synthetic recording written
-as a plain capture (colour, depth, intrinsics only), imported with ``fz capture import`` (the
-MediaPipe detector, the room built from the capture), fitted with ``fz fit``, and one frame drawn
+as a plain capture and imported (``benchmarks/capture_accuracy.py: synthetic_capture``), fitted with ``fz fit``, and one frame drawn
 as ``fz eval --worst`` draws frames (colour + detected keypoints, scan + fitted body, top view).
 
     .venv/bin/python tools/render_capture_figure.py [--out docs/capture_result.png] [--seed 3]
         [--scene-type chair] [--method fz-tsv]
 """
 import argparse
-import dataclasses
 import sys
 import tempfile
 from pathlib import Path
@@ -23,24 +21,15 @@ def main() -> int:
     ap.add_argument("--method", default="fz-tsv")
     args = ap.parse_args()
 
-    from core.body import load_body_model
-    from core.capture.choose_detector import load_detector
-    from core.capture.importer import import_capture
-    from core.capture.prox_export import export_plain
+    from benchmarks.capture_accuracy import synthetic_capture
     from core.cli import main as fz
     from core.data.atomic import atomic_write_bytes
     from core.data.prox import ProxDataset
     from core.evaluation.worst_frames import render_frame
-    from core.synth.generate import PRESETS, generate
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        cfg = dataclasses.replace(PRESETS["demo"], seed=args.seed, scene_types=(args.scene_type,),
-                                  recordings_per_type=1, frames_per_recording=1, previews=False)
-        generate(root / "synth", cfg, model=load_body_model("anny"), progress=False)
-        rec = ProxDataset(root / "synth").recordings()[0]
-        export_plain(root / "synth", rec, root / "plain")
-        report = import_capture(root / "plain", root / "data", load_detector("mediapipe"))
+        _, report = synthetic_capture(root, args.seed, args.scene_type, frames=1)
         rc = fz(["fit", "--data", str(root / "data"), "--recording", report.recording, "--method", args.method,
                  "--out", str(root / "fit" / args.method), "--no-progress"])
         if rc != 0:

@@ -153,8 +153,13 @@ def _record(timings, stages_run, name, rep, energy, seconds, flags):
     timings["evaluations"][name] = timings["evaluations"].get(name, 0) + energy.evaluations
     for k, v in energy.term_seconds.items():
         timings["terms"][k] = timings["terms"].get(k, 0.0) + v
-    stages_run.append({"name": name, "losses": rep.losses, "stopped": rep.stopped,
-                       "evaluations": rep.evaluations, "terms": energy.last_terms})
+    stages_run.append(_stage_record(name, rep, energy))
+
+
+def _stage_record(name, rep, energy) -> dict:
+    """A stage's entry in ``FitResult.stages``."""
+    return {"name": name, "losses": rep.losses, "stopped": rep.stopped, "evaluations": rep.evaluations,
+            "terms": energy.last_terms}
 
 
 def _schedule(ctx, model, cfg, stage_list, params, zones, warm, timings, records, flags, freeze=()) -> float:
@@ -185,16 +190,14 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     screen = icfg.screen_iter
     raced = []
     if len(starts) > 1:
-        race_t: dict = {"stages": {}, "terms": {}, "evaluations": {}}
         for label, q in starts:
             q = {k: v.detach().clone() for k, v in q.items()}
             fl: list = []
             rep, energy, dt = _run_stage(ctx, model, cfg, name0, st0, q, zones, warm, fl, race_iter=screen,
                                          freeze=freeze)
-            _record(race_t, [], "race", rep, energy, dt, fl)
+            _record(timings, [], "race", rep, energy, dt, fl)   # the race's cost counts under "race"
             loss = float(rep.losses[-1]) if rep.losses else float("inf")
             raced.append((loss if np.isfinite(loss) else float("inf"), label, q, rep, energy, dt, fl))
-        _merge_timings(timings, race_t)
         raced.sort(key=lambda t: t[0])
         kept = raced[: icfg.keep]
     else:
@@ -204,8 +207,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     for loss0, label, q, rep, energy, dt, fl in kept:
         records: list = []
         if rep is not None and screen == 0:   # the race ran the whole first stage
-            records.append({"name": name0, "losses": rep.losses, "stopped": rep.stopped,
-                            "evaluations": rep.evaluations, "terms": energy.last_terms})
+            records.append(_stage_record(name0, rep, energy))
             rest = stage_list[1:]
         else:
             rest = stage_list
@@ -230,12 +232,6 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     if reasons:
         diagnostics["plausibility"] = reasons
     return chosen
-
-
-def _merge_timings(timings: dict, extra: dict) -> None:
-    for k in ("stages", "terms", "evaluations"):
-        for n, v in extra[k].items():
-            timings[k][n] = timings[k].get(n, 0) + v
 
 
 def _went_wrong(ctx, model, params, previous, rcfg) -> list[str]:

@@ -27,12 +27,7 @@ def similarity_procrustes(X, Y) -> tuple[float, np.ndarray, np.ndarray, np.ndarr
     mx, my = X.mean(0), Y.mean(0)
     Xc, Yc = X - mx, Y - my
     var_x = (Xc ** 2).sum() / len(X)
-    cov = Yc.T @ Xc / len(X)                      # (3, 3), Sigma_yx
-    U, S, Vt = np.linalg.svd(cov)
-    D = np.ones(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        D[2] = -1.0
-    R = (U * D) @ Vt
+    R, S, D = _best_rotation(Yc.T @ Xc / len(X))    # of Sigma_yx (3, 3)
     s = float((S * D).sum() / var_x) if var_x > 0 else 1.0
     t = my - s * R @ mx
     return s, R, t, s * X @ R.T + t
@@ -78,9 +73,15 @@ def rigid_procrustes(X, Y) -> tuple[np.ndarray, np.ndarray]:
     if X.shape != Y.shape or X.ndim != 2 or X.shape[1] != 3 or len(X) == 0:
         raise ParameterError(f"rigid_procrustes: X and Y must both be (N, 3), got {X.shape}, {Y.shape}")
     mx, my = X.mean(0), Y.mean(0)
-    U, _, Vt = np.linalg.svd((Y - my).T @ (X - mx))
+    R, _, _ = _best_rotation((Y - my).T @ (X - mx))
+    return R, my - R @ mx
+
+
+def _best_rotation(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(R, S, D) for a (3, 3) cross-covariance Sigma_yx: the proper rotation R = U diag(D) V^T
+    closest to it (Umeyama's sign correction D), and its singular values S."""
+    U, S, Vt = np.linalg.svd(cov)
     D = np.ones(3)
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:
         D[2] = -1.0
-    R = (U * D) @ Vt
-    return R, my - R @ mx
+    return (U * D) @ Vt, S, D
