@@ -137,3 +137,23 @@ class RedDetector:
         kp[9] = (cx - 5, top + 0.5 * (bottom - top), 0.9)
         kp[12] = (cx + 5, top + 0.5 * (bottom - top), 0.9)
         return Detection(kp, mask, 0.9)
+
+
+def write_photo_capture(root, rgb: np.ndarray, frames: int = 2, depth_m: float = 2.0) -> Path:
+    """A plain capture under ``root`` whose every colour frame is the photograph ``rgb`` ((H, W, 3)
+    uint8) and whose depth is a flat wall ``depth_m`` metres away (registered, uint16 mm PNGs):
+    what a real detector must find a person in. No floor is in view, so it imports only with
+    ``scene_mode="none"``."""
+    root = Path(root)
+    h, w = rgb.shape[:2]
+    f = 1.2 * w
+    intr = {"color": {"fx": f, "fy": f, "cx": w / 2 - 0.5, "cy": h / 2 - 0.5, "width": w, "height": h,
+                      "distortion": [0, 0, 0, 0, 0]}, "depth_scale": 0.001}
+    (root / "color").mkdir(parents=True, exist_ok=True)
+    (root / "depth").mkdir(parents=True, exist_ok=True)
+    (root / "intrinsics.json").write_text(json.dumps(intr))
+    depth = np.full((h, w), round(depth_m * 1000), np.uint16)
+    for i in range(frames):
+        assert cv2.imwrite(str(root / "color" / f"{i:04d}.png"), np.ascontiguousarray(rgb[:, :, ::-1]))
+        assert cv2.imwrite(str(root / "depth" / f"{i:04d}.png"), depth)
+    return root

@@ -10,8 +10,8 @@ a JSON file of facts and asserts nothing, so one run shows every problem at once
 
 ``--dist``: installs a built zip with ``bpy.ops.extensions.package_install_files`` into the
 Blender user folder named by ``$BLENDER_USER_RESOURCES`` (the parent makes a fresh one), enables
-it, fits one synthetic frame with Fit Body, and reports where every engine module was imported
-from. ``--external``: registers the extension from its source folder, sets the preferences'
+it, fits one synthetic frame with Fit Body, imports a plain capture with Import Capture (the
+built-in MediaPipe detector) and reports where every engine module was imported from. ``--external``: registers the extension from its source folder, sets the preferences'
 external engine and reports what Fit Body and the check button do with good and bad interpreters.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ from pathlib import Path
 EXTENSION_ID = "fz_blender_addon"
 # Engine modules (import names) whose files must come from the extension's wheels.
 ENGINE_MODULES = ("torch", "scipy", "trimesh", "cv2", "igl", "embreex", "anny", "roma", "PIL", "yaml",
-                  "safetensors", "sympy", "networkx")
+                  "safetensors", "sympy", "networkx", "mediapipe", "matplotlib", "lzfse")
 
 
 class Facts:
@@ -123,6 +123,20 @@ def run_dist(settings: dict, out: Path) -> None:
             res["body"] = body_facts(bpy, settings)
             return res
         facts.step("fit", fit)
+
+        def capture():  # Import Capture with the built-in detector, from the zip's wheels
+            c = settings["capture"]
+            t = time.monotonic()
+            res = call(bpy.ops.fz.import_capture, directory=c["source"], output=c["out"], scene_mode="none")
+            res["seconds"] = time.monotonic() - t
+            out_dir = Path(c["out"])
+            report = out_dir / "capture.json"
+            res["report"] = json.loads(report.read_text()) if report.is_file() else None
+            res["keypoints"] = {p.name: json.loads(p.read_text())
+                                for p in sorted((out_dir / "keypoints").rglob("*_keypoints.json"))}
+            return res
+        if settings.get("capture"):
+            facts.step("capture", capture)
 
         def where():
             paths = sys.modules[f"{module}.core.paths"]

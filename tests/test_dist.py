@@ -4,7 +4,8 @@ Fast checks: the wheel pins, the per-platform markers, the generated manifest, a
 wheels cannot be had is skipped. The slow one (``-m slow`` deselects it, but it runs by
 default): build the Linux x86-64 zip, install it with ``extensions.package_install_files`` into
 a *fresh* virtual environment that has only the bpy module (and what bpy itself pulls, numpy
-among it), with a fresh Blender user folder and home, and fit a synthetic frame through Fit Body
+among it), with a fresh Blender user folder and home, fit a synthetic frame through Fit Body and
+import a capture of a photograph through Import Capture with the bundled person detector
 (``tests/extension_child.py --dist``). The fresh environment and the wheels are cached under
 ``build/`` (keyed by the pins), so a repeat run skips the downloads; a clean clone builds them
 from the package registries (and ``/opt/wheels`` for the Linux CPU torch).
@@ -23,6 +24,7 @@ import time
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,13 +50,14 @@ D = _dist_module()
 
 
 def _dev_pins() -> dict:
-    """name -> version of requirements.txt."""
+    """name -> version of requirements.txt and requirements-detector.txt."""
     pins = {}
-    for line in (ROOT / "requirements.txt").read_text().splitlines():
-        line = line.split("#", 1)[0].strip()
-        if "==" in line:
-            name, version = line.split("==", 1)
-            pins[D.canonical_name(name)] = version.strip()
+    for req in ("requirements.txt", "requirements-detector.txt"):
+        for line in (ROOT / req).read_text().splitlines():
+            line = line.split("#", 1)[0].strip()
+            if "==" in line:
+                name, version = line.split("==", 1)
+                pins[D.canonical_name(name)] = version.strip()
     return pins
 
 
@@ -67,10 +70,14 @@ def test_extension_pins_match_the_dev_pins(platform):
     for p in pins:
         if p.key in dev:
             assert p.version.split("+")[0] == dev[p.key], f"{p} differs from requirements.txt ({dev[p.key]})"
-    # the engine's own dependencies are all shipped; Blender's numpy and the lazy warp are not
+    # the engine's own dependencies are all shipped, Import Capture's detector among them (with the
+    # matplotlib its package imports); Blender's numpy, the lazy warp and mediapipe's unused
+    # declared dependencies (a second OpenCV among them) are not
     assert {"torch", "scipy", "opencv-python-headless", "trimesh", "embreex", "libigl", "anny", "roma",
-            "pillow", "pyyaml", "safetensors"} <= keys
-    assert not keys & {"numpy", "warp-lang", "bpy", "matplotlib", "requests"}
+            "pillow", "pyyaml", "safetensors", "mediapipe", "protobuf", "matplotlib", "lzfse"} <= keys
+    assert not keys & {"numpy", "warp-lang", "bpy", "requests", "opencv-contrib-python", "jax", "jaxlib",
+                       "sentencepiece", "sounddevice"}
+
 
 
 def test_markers_pick_the_cpu_torch_per_platform():
@@ -169,6 +176,27 @@ def child_env(work: Path) -> dict:
     return env
 
 
+def _photo_capture(work: Path) -> dict:
+    """A plain capture of scikit-image's astronaut photograph (two frames, a flat wall for depth) and
+    the keypoints this environment's detector finds in it through the same import: the answer the
+    zip's detector inside Blender must give."""
+    from capture_fixtures import write_photo_capture
+    from skimage import data
+
+    from core.capture.importer import import_capture
+    from core.capture.mediapipe_pose import MediaPipePose
+
+    src = write_photo_capture(work / "capture_src", data.astronaut(), frames=2)
+    here = work / "capture_here"
+    detector = MediaPipePose()
+    try:
+        import_capture(src, here, detector, scene_mode="none")
+    finally:
+        detector.close()
+    expected = {p.name: json.loads(p.read_text()) for p in sorted((here / "keypoints").rglob("*_keypoints.json"))}
+    return {"source": str(src), "out": str(work / "capture_data"), "expected": expected}
+
+
 @pytest.fixture(scope="module")
 def dist_run(tmp_path_factory, anny_model):
     if not HAS_BPY:
@@ -184,8 +212,9 @@ def dist_run(tmp_path_factory, anny_model):
     shutil.rmtree(work, ignore_errors=True)  # a fresh Blender user folder and Anny cache every run
     work.mkdir(parents=True)
     fx = H.build_fit_fixture(work / "data", model=anny_model)
+    capture = _photo_capture(work)
     settings = {"zip": str(zip_path), "data_root": fx["root"], "recording": fx["recording"],
-                "overrides": H.FAST_OVERRIDES}
+                "overrides": H.FAST_OVERRIDES, "capture": capture}
     (work / "settings.json").write_text(json.dumps(settings))
     out = work / "facts.json"
     t0 = time.monotonic()
@@ -196,7 +225,7 @@ def dist_run(tmp_path_factory, anny_model):
     facts = json.loads(out.read_text()) if out.is_file() else None
     result = {"returncode": proc.returncode, "stdout": proc.stdout[-8000:], "stderr": proc.stderr[-8000:],
               "facts": facts, "zip": zip_path, "build_out": build_out, "python": python, "work": work,
-              "timings": timings, "fixture": fx}
+              "timings": timings, "fixture": fx, "capture": capture}
     yield result
     if facts and not facts["errors"] and proc.returncode == 0 and (facts.get("fit") or {}).get("result") == ["FINISHED"]:
         shutil.rmtree(work, ignore_errors=True)  # 1.5 GB of unpacked wheels; kept after a failure, to look at
@@ -217,6 +246,28 @@ def test_linux_zip_installs_and_fits_in_a_fresh_blender(dist_run):
     body = fit["body"]
     assert body["exists"] and body["in_scene"] and body["type"] == "MESH" and body["rig_type"] == "ARMATURE"
     assert body["vertices"] == 1229 and body["frames"] == [r["fixture"]["frames"][0]]
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+def test_import_capture_finds_the_person_with_the_bundled_detector(dist_run):
+    """Import Capture in the fresh Blender runs MediaPipe from the zip's wheels and finds what the
+    tested detector finds (tests/test_capture_detector.py ties that to hand-marked positions)."""
+    f = dist_run["facts"]
+    assert f is not None and f["errors"] == {}, dist_run["stderr"]
+    cap = f["capture"]
+    assert cap["result"] == ["FINISHED"], cap["error"]
+    report = cap["report"]
+    assert report["failed"] == {} and len(report["frames"]) == 2
+    expected = dist_run["capture"]["expected"]
+    assert sorted(cap["keypoints"]) == sorted(expected) and len(expected) == 2
+    for name, doc in expected.items():
+        want = np.asarray(doc["people"][0]["pose_keypoints_2d"]).reshape(25, 3)
+        got = np.asarray(cap["keypoints"][name]["people"][0]["pose_keypoints_2d"]).reshape(25, 3)
+        found = want[:, 2] > 0.5
+        assert found[[0, 2, 5]].all()  # nose and shoulders, as on the photograph in the dev environment
+        assert (got[:, 2] > 0.5).tolist() == found.tolist()
+        assert np.abs(got[found, :2] - want[found, :2]).max() < 2.0, (name, got[found], want[found])
 
 
 @pytest.mark.slow

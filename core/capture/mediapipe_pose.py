@@ -10,6 +10,8 @@ outside the image gets 0. Left and right are the person's own, as in OpenPose.
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from ..errors import ParameterError
@@ -42,6 +44,10 @@ class MediaPipePose:
     name = "mediapipe"
 
     def __init__(self, model_complexity: int = 1, min_detection_confidence: float = 0.5):
+        # mediapipe's package imports matplotlib.pyplot; inside Blender's UI an interactive backend
+        # (Tk, macOS) must not start, and nothing here draws, so the file-only backend is chosen
+        # unless the user chose one
+        os.environ.setdefault("MPLBACKEND", "Agg")
         try:
             import mediapipe as mp
         except ImportError as e:
