@@ -28,7 +28,7 @@ from pathlib import Path
 EXTENSION_ID = "fz_blender_addon"
 # Engine modules (import names) whose files must come from the extension's wheels.
 ENGINE_MODULES = ("torch", "scipy", "trimesh", "cv2", "igl", "embreex", "anny", "roma", "PIL", "yaml",
-                  "safetensors", "sympy", "networkx", "mediapipe", "matplotlib", "lzfse")
+                  "safetensors", "sympy", "networkx", "mediapipe", "matplotlib", "lzfse", "OpenEXR")
 
 
 class Facts:

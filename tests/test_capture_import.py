@@ -269,3 +269,86 @@ def test_floor_is_the_lowest_level_even_below_a_bigger_bed():
     T = cam2world_from_floor(f)
     assert T[2, 3] == pytest.approx(1.6, abs=0.01)
     assert np.abs((np.c_[floor, np.ones(len(floor))] @ T.T)[:, 2]).max() < 0.05  # the floor points at z = 0
+
+
+def _write_exr(path, channels: dict) -> None:
+    import OpenEXR
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, channels) as f:
+        f.write(str(path))
+
+
+def test_exr_depth_is_float_metres_and_bad_ones_are_named(tmp_path):
+    pytest.importorskip("OpenEXR")
+    from core.capture.layout import read_depth
+
+    z = np.linspace(0.5, 4.0, 12 * 16, dtype=np.float32).reshape(12, 16)
+    z[0, 0], z[0, 1], z[0, 2] = np.inf, np.nan, -1.0  # no readings
+    _write_exr(tmp_path / "z.exr", {"Z": z})
+    depth = read_depth(tmp_path / "z.exr", (16, 12), None)  # no depth_scale needed: metres
+    assert depth.dtype == np.float32 and depth.shape == (12, 16)
+    assert depth[0, :3].tolist() == [0, 0, 0] and np.array_equal(depth.ravel()[3:], z.ravel()[3:])
+    # an RGB EXR: the first of R/G/B by name (R), with the other channels ignored
+    _write_exr(tmp_path / "rgb.exr", {"R": z * 2, "G": z, "B": z})
+    assert np.array_equal(read_depth(tmp_path / "rgb.exr", None, None).ravel()[3:], 2 * z.ravel()[3:])
+    _write_exr(tmp_path / "two.exr", {"A": z, "B": z})
+    with pytest.raises(InputFileError, match=r"two.exr: EXR depth has channels \['A', 'B'\]"):
+        read_depth(tmp_path / "two.exr", None, None)
+    with pytest.raises(InputFileError, match="z.exr: depth image is 16x12, expected 32x24"):
+        read_depth(tmp_path / "z.exr", (32, 24), None)
+    (tmp_path / "bad.exr").write_bytes(b"not an exr file")
+    with pytest.raises(InputFileError, match="bad.exr: cannot read the EXR depth"):
+        read_depth(tmp_path / "bad.exr", None, None)
+
+
+@pytest.mark.slow  # writes a dataset (a few seconds)
+def test_capture_with_exr_depth_imports_like_the_png_one(tmp_path):
+    pytest.importorskip("OpenEXR")
+    import cv2
+
+    cap = write_plain_capture(tmp_path / "cap", frames=1)
+    png = cap.root / "depth" / "0000.png"
+    _write_exr(cap.root / "depth" / "0000.exr",
+               {"Z": cv2.imread(str(png), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000})
+    png.unlink()
+    import_capture(cap.root, tmp_path / "data", RedDetector())
+    _check_dataset(tmp_path / "data", 1)
+
+
+def test_rational_lens_model_is_undone(tmp_path):
+    """An 8-coefficient (rational, Azure Kinect's) colour camera: every pixel of the distortion-free
+    target camera samples the source pixel that cv2.projectPoints gives for the same ray."""
+    import cv2
+
+    from core.capture.layout import read_intrinsics
+    from core.capture.resample import make_resampler
+
+    dist = [0.45, -2.6, 0.0008, -0.0004, 1.5, 0.33, -2.43, 1.42]  # k1 k2 p1 p2 k3 k4 k5 k6
+    intr = {"color": {"fx": 610.0, "fy": 609.0, "cx": 639.2, "cy": 365.1, "width": 1280, "height": 720,
+                      "distortion": dist}, "depth_scale": 0.001}
+    (tmp_path / "intrinsics.json").write_text(json.dumps(intr))
+    cam = read_intrinsics(tmp_path / "intrinsics.json").color
+    assert cam.dist.tolist() == dist
+    res = make_resampler(cam, (640, 360))
+    K = res.dst.K
+    uv = np.array([[320.0, 180.0], [40.0, 30.0], [600.0, 330.0], [100.0, 300.0]])
+    rays = np.c_[(uv - K[:2, 2]) / [K[0, 0], K[1, 1]], np.ones(len(uv))]
+    want, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), cam.K, np.asarray(dist))
+    got = np.stack([res.map_x[uv[:, 1].astype(int), uv[:, 0].astype(int)],
+                    res.map_y[uv[:, 1].astype(int), uv[:, 0].astype(int)]], 1)
+    assert np.abs(got - want[:, 0]).max() < 0.05
+    intr["color"]["distortion"] = dist[:6]
+    (tmp_path / "intrinsics.json").write_text(json.dumps(intr))
+    with pytest.raises(InputFileError, match=r"intrinsics.json: key 'color.distortion' must be 4, 5, 8, 12 or 14"):
+        read_intrinsics(tmp_path / "intrinsics.json")
+
+
+def test_the_documented_example_intrinsics_read():
+    from pathlib import Path
+
+    from core.capture.layout import read_intrinsics
+
+    intr = read_intrinsics(Path(__file__).resolve().parent.parent / "docs" / "capture_intrinsics.example.json")
+    assert intr.color.dist.size == 8 and intr.depth is not None and intr.depth.dist.size == 8
+    assert (intr.color.width, intr.color.height, intr.depth.width, intr.depth.height) == (1280, 720, 640, 576)

@@ -74,7 +74,7 @@ def test_extension_pins_match_the_dev_pins(platform):
     # matplotlib its package imports); Blender's numpy, the lazy warp and mediapipe's unused
     # declared dependencies (a second OpenCV among them) are not
     assert {"torch", "scipy", "opencv-python-headless", "trimesh", "embreex", "libigl", "anny", "roma",
-            "pillow", "pyyaml", "safetensors", "mediapipe", "protobuf", "matplotlib", "lzfse"} <= keys
+            "pillow", "pyyaml", "safetensors", "mediapipe", "protobuf", "matplotlib", "lzfse", "openexr"} <= keys
     assert not keys & {"numpy", "warp-lang", "bpy", "requests", "opencv-contrib-python", "jax", "jaxlib",
                        "sentencepiece", "sounddevice"}
 

@@ -4,8 +4,10 @@
 
     <src>/intrinsics.json          the cameras (see ``read_intrinsics``)
     <src>/color/*.jpg | *.png      8-bit colour frames, all of the colour camera's size
-    <src>/depth/*.png | *.npy      uint16 PNG (value * depth_scale = metres) or float .npy (metres);
-                                   0 (or NaN / inf in .npy) = no reading
+    <src>/depth/*.png | *.npy | *.exr
+                                   uint16 PNG (value * depth_scale = metres), or float metres in a
+                                   .npy or an OpenEXR file (its only channel, else Z, Y, R or
+                                   depth); 0 (or NaN / inf in the float formats) = no reading
 
 Frames pair by file stem when colour and depth have the same stems, else by sorted order when
 their counts agree; any other mismatch is an error naming both folders. Camera frames follow
@@ -24,7 +26,11 @@ from ..data.types import CameraIntrinsics
 from ..errors import InputFileError
 
 COLOR_EXTS = (".jpg", ".jpeg", ".png")
-DEPTH_EXTS = (".png", ".npy")
+DEPTH_EXTS = (".png", ".npy", ".exr")
+# OpenCV's distortion models by coefficient count: (k1, k2, p1, p2[, k3]), the rational model
+# (+ k4, k5, k6: Azure Kinect's Brown-Conrady), thin prism (+ s1..s4) and tilted (+ tx, ty)
+DIST_COUNTS = (4, 5, 8, 12, 14)
+EXR_DEPTH_CHANNELS = ("Z", "Y", "R", "RGB", "RGBA", "depth", "Depth", "depth.Z", "V")
 MAX_FRAME_BYTES = 256 * 1024 * 1024  # a 4K float32 depth .npy is ~33 MB
 
 
@@ -73,9 +79,11 @@ def _pinhole(obj, path: Path, where: str) -> CameraIntrinsics:
         dist = np.asarray(raw, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
         raise InputFileError(path, f"key '{where}distortion' is not a list of numbers") from None
-    if dist.size > 5 or not np.all(np.isfinite(dist)):
-        raise InputFileError(path, f"key '{where}distortion' must be up to 5 finite numbers (k1, k2, p1, p2, k3)")
-    dist = np.concatenate([dist, np.zeros(5 - dist.size)])
+    if dist.size not in (0, *DIST_COUNTS) or not np.all(np.isfinite(dist)):
+        raise InputFileError(path, f"key '{where}distortion' must be 4, 5, 8, 12 or 14 finite numbers in OpenCV's "
+                                   f"order (k1, k2, p1, p2[, k3[, k4, k5, k6[, s1..s4[, tx, ty]]]]), got {raw!r}")
+    if dist.size < 5:
+        dist = np.concatenate([dist, np.zeros(5 - dist.size)])
     return CameraIntrinsics(fx, fy, cx, cy, int(w), int(h), dist)
 
 
@@ -83,7 +91,7 @@ def read_intrinsics(path) -> CaptureIntrinsics:
     """Parse ``intrinsics.json``::
 
         {"color": {"fx": .., "fy": .., "cx": .., "cy": .., "width": .., "height": ..,
-                   "distortion": [k1, k2, p1, p2, k3]},
+                   "distortion": [k1, k2, p1, p2, k3]},   OpenCV's order; 4, 5, 8, 12 or 14 numbers
          "depth": {...same keys...},          optional: omit when depth is registered to colour
          "depth_to_color": [[4x4]],           optional (needs "depth"): depth camera -> colour camera, metres
          "depth_scale": 0.001}                metres per unit of a uint16 depth PNG (not needed for .npy)
@@ -152,11 +160,18 @@ def pair_frames(src) -> list[tuple[Path, Path]]:
     return list(zip((color[s] for s in sorted(color)), (depth[s] for s in sorted(depth))))
 
 
-def _bytes(path: Path) -> np.ndarray:
+def _bytes_limit(path: Path) -> None:
     try:
         n = path.stat().st_size
-        if n > MAX_FRAME_BYTES:
-            raise InputFileError(path, f"{n} bytes, too large for a frame")
+    except OSError as e:
+        raise InputFileError(path, f"cannot read ({e})") from e
+    if n > MAX_FRAME_BYTES:
+        raise InputFileError(path, f"{n} bytes, too large for a frame")
+
+
+def _bytes(path: Path) -> np.ndarray:
+    _bytes_limit(path)
+    try:
         return np.fromfile(str(path), dtype=np.uint8)
     except OSError as e:
         raise InputFileError(path, f"cannot read ({e})") from e
@@ -174,19 +189,52 @@ def read_color(path, cam: CameraIntrinsics) -> np.ndarray:
     return np.ascontiguousarray(img[:, :, ::-1])
 
 
+def _read_npy(path: Path) -> np.ndarray:
+    _bytes_limit(path)
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise InputFileError(path, f"cannot read the depth array ({e})") from e
+
+
+def _read_exr(path: Path) -> np.ndarray:
+    """The depth channel of an OpenEXR file (the official ``OpenEXR`` bindings: OpenCV's EXR codec
+    is off unless an environment variable is set before it loads)."""
+    _bytes_limit(path)
+    try:
+        import OpenEXR
+    except ImportError as e:
+        raise InputFileError(path, f"reading EXR depth needs the openexr package ({e}): pip install -r "
+                                   "requirements.txt") from e
+    try:
+        with OpenEXR.File(str(path)) as f:
+            channels = f.channels()
+            names = sorted(channels)
+            name = names[0] if len(names) == 1 else next((c for c in EXR_DEPTH_CHANNELS if c in channels), None)
+            if name is None:
+                raise InputFileError(path, f"EXR depth has channels {names}; expected one channel or one named "
+                                           f"{', '.join(EXR_DEPTH_CHANNELS)}")
+            pixels = np.asarray(channels[name].pixels)
+            # OpenEXR joins R, G, B (and A) into one "RGB"/"RGBA" channel: depth is its R
+            return pixels[..., 0] if pixels.ndim == 3 and name in ("RGB", "RGBA") else pixels
+    except InputFileError:
+        raise
+    except Exception as e:  # OpenEXR raises RuntimeError / OSError on damaged files
+        raise InputFileError(path, f"cannot read the EXR depth ({e})") from e
+
+
 def read_depth(path, size: tuple[int, int] | None, depth_scale: float | None) -> np.ndarray:
     """A depth frame -> (H, W) float32 metres, 0 where there is no reading.
 
     ``size``: (width, height) it must have (None: any). A PNG must be single-channel uint16 and
-    needs ``depth_scale`` (metres per unit); a ``.npy`` holds float metres (read without pickle)."""
+    needs ``depth_scale`` (metres per unit); a ``.npy`` holds float metres (read without pickle),
+    an ``.exr`` float metres in its only channel or in the first of ``EXR_DEPTH_CHANNELS``."""
     path = Path(path)
-    if path.suffix.lower() == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise InputFileError(path, f"cannot read the depth array ({e})") from e
+    suffix = path.suffix.lower()
+    if suffix in (".npy", ".exr"):
+        arr = _read_npy(path) if suffix == ".npy" else _read_exr(path)
         if arr.ndim != 2 or arr.dtype.kind != "f":
-            raise InputFileError(path, f"depth .npy must be a 2D float array of metres, got {arr.dtype} {arr.shape}")
+            raise InputFileError(path, f"depth {suffix} must be a 2D float array of metres, got {arr.dtype} {arr.shape}")
         depth = np.where(np.isfinite(arr) & (arr > 0), arr, 0).astype(np.float32)
     else:
         raw = cv2.imdecode(_bytes(path), cv2.IMREAD_UNCHANGED)

@@ -24,7 +24,9 @@ class CameraIntrinsics:
     """Pinhole intrinsics plus OpenCV distortion.
 
     fx, fy, cx, cy: pixels. width, height: image size in pixels.
-    dist: (5,) float64, OpenCV order (k1, k2, p1, p2, k3).
+    dist: (5,) float64, OpenCV order (k1, k2, p1, p2, k3). The source cameras of a capture
+    (``core.capture.layout``) may hold OpenCV's longer models too (8, 12 or 14 coefficients),
+    which only OpenCV's undistortion reads; every camera of a dataset has 5.
     """
 
     fx: float
