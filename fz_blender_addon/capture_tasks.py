@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 @dataclass
 class CaptureRequest:
-    """source: the capture folder; out: the dataset folder to write ('' = ``<source>_fz`` beside
-    it); scene_mode: capture | mesh | none; scene_mesh: a mesh path for 'mesh'; overwrite."""
+    """source: the capture folder (or a ``CAPTURE_FILES`` file); out: the dataset folder to write
+    ('' = ``<source>_fz`` beside it); scene_mode: capture | mesh | none; scene_mesh: a mesh path for 'mesh'; overwrite."""
 
     source: str
     out: str = ""
@@ -22,10 +22,23 @@ class CaptureRequest:
     overwrite: bool = False
 
 
+CAPTURE_FILES = (".r3d", ".bag", ".db3")   # Record3D exports, RealSense recordings
+
+
 def default_out(source: str) -> str:
-    """``<source>_fz`` beside the capture folder."""
+    """``<source>_fz`` beside the capture folder or file (a file's extension left out)."""
     src = os.path.normpath(os.path.abspath(source))
-    return src + "_fz"
+    stem, ext = os.path.splitext(src)
+    return (stem if ext.lower() in CAPTURE_FILES else src) + "_fz"
+
+
+def pick_source(directory: str, filepath: str) -> str:
+    """The capture the file browser chose: ``filepath`` when it names a capture file
+    (``CAPTURE_FILES``), else the folder ``directory``."""
+    f = filepath.strip()
+    if f and os.path.splitext(f)[1].lower() in CAPTURE_FILES and os.path.isfile(f):
+        return f
+    return directory.strip()
 
 
 def capture_import_work(req: CaptureRequest):
@@ -34,7 +47,8 @@ def capture_import_work(req: CaptureRequest):
     from ..core.errors import ParameterError
 
     if not req.source.strip():
-        raise ParameterError("Import Capture: choose the capture folder (color/, depth/, intrinsics.json)")
+        raise ParameterError("Import Capture: choose the capture folder (color/, depth/, intrinsics.json) "
+                             "or a .r3d / .bag / .db3 file")
     out = req.out.strip() or default_out(req.source)
 
     def work(progress, should_stop):

@@ -1,5 +1,5 @@
 """``fz.import_capture``: your own RGB-D capture (a folder with ``color/``, ``depth/`` and
-``intrinsics.json``) turned into a PROX-layout dataset by ``fz capture import`` (keypoints and
+``intrinsics.json``, a Record3D ``.r3d`` file or a RealSense ``.bag`` / ``.db3`` recording) turned into a PROX-layout dataset by ``fz capture import`` (keypoints and
 person mask by the built-in detector, the room from the capture), then its room and camera
 imported (``fz.import_scene``), ready for Fit Body / Fit Sequence.
 
@@ -24,7 +24,7 @@ SCENE_MODES = [
 
 
 class FZ_OT_import_capture(JobOperator, bpy.types.Operator):
-    """Import your own RGB-D capture folder (color/, depth/, intrinsics.json): keypoints, person mask and room found for you (Esc cancels)"""
+    """Import your own RGB-D capture (a folder with color/, depth/, intrinsics.json, or a .r3d / .bag / .db3 file): keypoints, person mask and room found for you (Esc cancels)"""
 
     bl_idname = "fz.import_capture"
     bl_label = "Import Capture"
@@ -32,6 +32,10 @@ class FZ_OT_import_capture(JobOperator, bpy.types.Operator):
 
     directory: StringProperty(name="Capture folder", subtype="DIR_PATH", default="", options={"SKIP_SAVE"},
                               description="The folder holding color/, depth/ and intrinsics.json")
+    filepath: StringProperty(name="Capture file", subtype="FILE_PATH", default="", options={"SKIP_SAVE"},
+                             description="Instead of a folder: a Record3D .r3d file or a RealSense .bag / .db3 "
+                                         "recording")
+    filter_glob: StringProperty(default="*.r3d;*.bag;*.db3", options={"HIDDEN", "SKIP_SAVE"})
     output: StringProperty(name="Dataset folder", subtype="DIR_PATH", default="", options={"SKIP_SAVE"},
                            description="Where the PROX-layout dataset is written (must be new or empty); "
                                        "empty: <capture folder>_fz beside it")
@@ -43,7 +47,7 @@ class FZ_OT_import_capture(JobOperator, bpy.types.Operator):
     import_room: BoolProperty(name="Import the room and camera", default=True, options={"SKIP_SAVE"})
 
     def invoke(self, context, event):
-        if not self.directory:  # from the panel: choose the folder first, then run modal
+        if not self.directory and not self.filepath:  # from the panel: choose the folder first, then run modal
             self._browsed = True
             context.window_manager.fileselect_add(self)
             return {"RUNNING_MODAL"}
@@ -59,7 +63,9 @@ class FZ_OT_import_capture(JobOperator, bpy.types.Operator):
     def make_job(self, context):
         from ..fz_blender_addon import capture_tasks
 
-        req = capture_tasks.CaptureRequest(source=common.abspath(self.directory.strip()) if self.directory.strip() else "",
+        source = capture_tasks.pick_source(common.abspath(self.directory.strip()) if self.directory.strip() else "",
+                                           common.abspath(self.filepath.strip()) if self.filepath.strip() else "")
+        req = capture_tasks.CaptureRequest(source=source,
                                            out=common.abspath(self.output.strip()) if self.output.strip() else "",
                                            scene_mode=self.scene_mode,
                                            scene_mesh=common.abspath(self.scene_mesh.strip()) if self.scene_mesh.strip() else "",

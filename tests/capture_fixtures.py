@@ -157,3 +157,87 @@ def write_photo_capture(root, rgb: np.ndarray, frames: int = 2, depth_m: float =
         assert cv2.imwrite(str(root / "color" / f"{i:04d}.png"), np.ascontiguousarray(rgb[:, :, ::-1]))
         assert cv2.imwrite(str(root / "depth" / f"{i:04d}.png"), depth)
     return root
+
+
+def record_realsense(cap: PlainCapture, path, color_model: str = "none", color_coeffs=(0, 0, 0, 0, 0)) -> Path:
+    """Record the plain capture ``cap`` (registered or not) as a RealSense ROS 2 bag (``.db3``)
+    with the SDK's own recorder from a software device: colour rgb8, depth z16 in mm, the
+    intrinsics of ``intrinsics.json`` (the colour stream's lens model ``color_model`` with
+    ``color_coeffs``, RealSense's order) and the depth-to-colour extrinsics."""
+    import time
+
+    import pyrealsense2 as rs
+
+    intr = json.loads((cap.root / "intrinsics.json").read_text())
+    color_files = sorted((cap.root / "color").iterdir())
+    depth_files = sorted((cap.root / "depth").iterdir())
+    first_depth = cv2.imread(str(depth_files[0]), cv2.IMREAD_UNCHANGED)
+    dh, dw = first_depth.shape
+    c = intr["color"]
+    d = intr.get("depth") or {"fx": c["fx"] * dw / c["width"], "fy": c["fy"] * dh / c["height"],
+                              "cx": (c["cx"] + 0.5) * dw / c["width"] - 0.5, "cy": (c["cy"] + 0.5) * dh / c["height"] - 0.5,
+                              "width": dw, "height": dh}
+
+    def rs_intr(k, model, coeffs):
+        i = rs.intrinsics()
+        i.width, i.height, i.fx, i.fy, i.ppx, i.ppy = int(k["width"]), int(k["height"]), k["fx"], k["fy"], k["cx"], k["cy"]
+        i.model, i.coeffs = getattr(rs.distortion, model), list(coeffs)
+        return i
+
+    dev = rs.software_device()
+    dsens, csens = dev.add_sensor("Depth"), dev.add_sensor("Color")
+    vs = rs.video_stream()
+    vs.type, vs.index, vs.uid, vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = rs.stream.depth, 0, 0, dw, dh, 30, 2, rs.format.z16
+    vs.intrinsics = rs_intr(d, "brown_conrady", [0, 0, 0, 0, 0])
+    dprof = dsens.add_video_stream(vs).as_video_stream_profile()
+    cs = rs.video_stream()
+    cs.type, cs.index, cs.uid, cs.width, cs.height, cs.fps, cs.bpp, cs.fmt = (
+        rs.stream.color, 0, 1, int(c["width"]), int(c["height"]), 30, 3, rs.format.rgb8)
+    cs.intrinsics = rs_intr(c, color_model, color_coeffs)
+    cprof = csens.add_video_stream(cs).as_video_stream_profile()
+    T = np.asarray(intr.get("depth_to_color", np.eye(4)), np.float64)
+    ex = rs.extrinsics()
+    ex.rotation = T[:3, :3].T.reshape(-1).tolist()  # column-major
+    ex.translation = T[:3, 3].tolist()
+    dprof.register_extrinsics_to(cprof, ex)
+    dsens.add_read_only_option(rs.option.depth_units, 0.001)
+    path = Path(path)
+    rec = rs.recorder(str(path), dev)
+    sensors = rec.query_sensors()
+    for s, p in zip(sensors, (dprof, cprof)):
+        s.open(p)
+        s.start(lambda f: None)
+    keep = []  # the SDK reads the pixel buffers after on_video_frame returns
+    for i, (cf, df) in enumerate(zip(color_files, depth_files)):
+        rgb = np.ascontiguousarray(cv2.imread(str(cf))[:, :, ::-1])
+        depth = np.ascontiguousarray(cv2.imread(str(df), cv2.IMREAD_UNCHANGED).astype(np.uint16))
+        keep += [rgb, depth]
+        for sens, prof, pix, bpp in ((dsens, dprof, depth, 2), (csens, cprof, rgb, 3)):
+            f = rs.software_video_frame()
+            f.pixels, f.bpp, f.stride = pix, bpp, bpp * pix.shape[1]
+            f.timestamp, f.domain, f.frame_number, f.profile = i * 33.3, rs.timestamp_domain.hardware_clock, i, prof
+            sens.on_video_frame(f)
+        time.sleep(0.05)
+    for s in sensors:
+        s.stop()
+        s.close()
+    del rec, sensors
+    return path
+
+
+def write_record3d(cap: PlainCapture, path) -> Path:
+    """The first frame of the registered plain capture ``cap`` as a Record3D ``.r3d`` export (a zip:
+    metadata JSON with a column-major K, ``rgbd/0.jpg``, LZFSE float32 depth in metres)."""
+    import zipfile
+
+    import lzfse
+
+    meta = {"w": 320, "h": 240, "dw": 160, "dh": 120, "K": cap.color_K.T.reshape(-1).tolist(), "fps": 30}
+    path = Path(path)
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("metadata", json.dumps(meta))
+        rgb = cv2.imread(str(cap.root / "color" / "0000.png"))
+        z.writestr("rgbd/0.jpg", cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, 98])[1].tobytes())
+        depth = cv2.imread(str(cap.root / "depth" / "0000.png"), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000
+        z.writestr("rgbd/0.depth", lzfse.compress(depth.tobytes()))
+    return path

@@ -220,21 +220,11 @@ def test_user_mesh_is_aligned_by_icp_and_a_wrong_one_refused(tmp_path):
 def test_record3d_r3d_file_is_imported(tmp_path):
     """A Record3D export (zip: metadata JSON with column-major K, rgbd/<i>.jpg, LZFSE float32 depth)
     made from the ray-cast capture imports like the folder it came from."""
-    import zipfile
+    pytest.importorskip("lzfse")
+    from tests.capture_fixtures import write_record3d
 
-    import cv2
-
-    lzfse = pytest.importorskip("lzfse")
     cap = write_plain_capture(tmp_path / "cap", frames=1)
-    K = cap.color_K
-    meta = {"w": 320, "h": 240, "dw": 160, "dh": 120, "K": K.T.reshape(-1).tolist(), "fps": 30}
-    with zipfile.ZipFile(tmp_path / "take.r3d", "w") as z:
-        z.writestr("metadata", json.dumps(meta))
-        rgb = cv2.imread(str(cap.root / "color" / "0000.png"))
-        z.writestr("rgbd/0.jpg", cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, 98])[1].tobytes())
-        depth = cv2.imread(str(cap.root / "depth" / "0000.png"), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000
-        z.writestr("rgbd/0.depth", lzfse.compress(depth.tobytes()))
-    report = import_capture(tmp_path / "take.r3d", tmp_path / "data", RedDetector())
+    report = import_capture(write_record3d(cap, tmp_path / "take.r3d"), tmp_path / "data", RedDetector())
     assert report.frames == ["frame_00001"]
     _check_dataset(tmp_path / "data", 1)
     assert not list(tmp_path.glob(".data*"))  # the unpacked frames are gone

@@ -54,7 +54,7 @@ def _dev_pins() -> dict:
     pins = {}
     for req in ("requirements.txt", "requirements-detector.txt"):
         for line in (ROOT / req).read_text().splitlines():
-            line = line.split("#", 1)[0].strip()
+            line = line.split("#", 1)[0].split(";", 1)[0].strip()
             if "==" in line:
                 name, version = line.split("==", 1)
                 pins[D.canonical_name(name)] = version.strip()

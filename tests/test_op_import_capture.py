@@ -33,7 +33,7 @@ def _child(work: Path, out: Path) -> None:
     import addon_utils
 
     import blender_harness as H
-    from capture_fixtures import RedDetector, write_plain_capture
+    from capture_fixtures import RedDetector, write_plain_capture, write_record3d
 
     try:
         H.register_from_source(bpy, work)
@@ -63,6 +63,12 @@ def _child(work: Path, out: Path) -> None:
         facts["bad_objects_added"] = len(bpy.data.objects) - n
         facts["bad_written"] = (work / "bad_data").exists() or any(p.name.startswith(".bad_data") for p in work.iterdir())
         facts["settings_kept"] = scene.fz_fit.data_root == str(work / "data")
+        # a Record3D file chosen in the file browser (which sets both the folder and the file)
+        r3d = write_record3d(write_plain_capture(work / "cap1", frames=1), work / "take.r3d")
+        facts["r3d"] = H.call_operator(bpy.ops.fz.import_capture, directory=str(work), filepath=str(r3d),
+                                       import_room=False)
+        facts["r3d_report"] = (work / "take_fz" / "capture.json").is_file()
+        facts["r3d_data_root"] = scene.fz_fit.data_root
     except Exception:
         facts["errors"]["child"] = traceback.format_exc()
     finally:
@@ -86,6 +92,8 @@ def test_import_capture_operator(tmp_path):
     assert f["objects_added"] == 2, f["new_objects"]  # the room and the colour camera (Import Scene)
     assert "intrinsics.json: file not found" in (f["bad"]["error"] or ""), f["bad"]
     assert f["bad_objects_added"] == 0 and not f["bad_written"] and f["settings_kept"]
+    assert f["r3d"]["result"] == ["FINISHED"], f["r3d"]
+    assert f["r3d_report"] and f["r3d_data_root"] == str(tmp_path / "take_fz")  # <file>_fz beside it
 
 
 if __name__ == "__main__" and len(sys.argv) == 4 and sys.argv[1] == "--child":

@@ -7,11 +7,13 @@ import sys
 
 def register(p):
     sub = p.add_subparsers(dest="capture_command", metavar="ACTION", required=True)
-    imp = sub.add_parser("import", help="a plain folder (color/, depth/, intrinsics.json) -> a PROX-layout dataset",
-                         description="Turn a plain capture folder (color/*.jpg|png, depth/*.png|npy, intrinsics.json) "
+    imp = sub.add_parser("import", help="a plain folder (color/, depth/, intrinsics.json), a Record3D .r3d or a "
+                                        "RealSense .bag / .db3 -> a PROX-layout dataset",
+                         description="Turn a plain capture folder (color/*.jpg|png, depth/*.png|npy|exr, intrinsics.json), "
+                                     "a Record3D .r3d file or a RealSense .bag / .db3 recording "
                                      "into a PROX-layout dataset: keypoints and person mask by the built-in detector, "
                                      "the room from the capture's depth (or your mesh), the floor as z = 0.")
-    imp.add_argument("src", help="the capture folder")
+    imp.add_argument("src", help="the capture folder, or a .r3d / .bag / .db3 file")
     imp.add_argument("--out", required=True, help="the dataset folder to write (must be new or empty)")
     imp.add_argument("--scene", dest="scene_mode", choices=("capture", "mesh", "none"), default="capture",
                      help="the room: built from the capture's depth (default), your mesh (--scene-mesh), or none "

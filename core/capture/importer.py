@@ -119,13 +119,29 @@ def check_names(scene: str, recording: str | None) -> str:
     return rec
 
 
+def _unpacker(src: Path):
+    """The function that turns the capture file ``src`` into a plain folder, or None for a folder."""
+    if not src.is_file():
+        return None
+    suffix = src.suffix.lower()
+    if suffix == ".r3d":
+        from .record3d import r3d_to_plain
+
+        return r3d_to_plain
+    if suffix in (".bag", ".db3"):
+        from .realsense import realsense_to_plain
+
+        return realsense_to_plain
+    return None
+
+
 def import_capture(src, out, detector: PersonDetector, scene: str = "Capture", recording: str | None = None,
                    scene_mode: str = "capture", scene_mesh=None, overwrite: bool = False,
                    progress: Callable[[int, int, str], None] | None = None,
                    should_stop: Callable[[], bool] | None = None, mesh_stride: int = 2,
                    refine: bool = True) -> ImportReport:
-    """Import the capture folder ``src`` (or a Record3D ``.r3d`` file) into a new PROX-layout
-    dataset ``out``.
+    """Import the capture folder ``src`` (or a Record3D ``.r3d`` file, or a RealSense ``.bag`` /
+    ``.db3`` recording) into a new PROX-layout dataset ``out``.
 
     detector: finds the person (``core.capture.detector``). scene_mode: ``"capture"`` (the room
     from the capture's own depth), ``"mesh"`` (``scene_mesh``, a .ply / .obj in metres, z up,
@@ -142,13 +158,12 @@ def import_capture(src, out, detector: PersonDetector, scene: str = "Capture", r
     rec = check_names(scene, recording)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise FZError(f"{out}: output folder is not empty (pass --overwrite to replace it)")
-    if src.suffix.lower() == ".r3d" and src.is_file():  # Record3D: unpacked beside OUT, then imported
-        from .record3d import r3d_to_plain
-
+    unpack = _unpacker(src)
+    if unpack is not None:  # Record3D / RealSense: unpacked into a plain folder beside OUT, then imported
         out.parent.mkdir(parents=True, exist_ok=True)
-        unpacked = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.r3d-"))
+        unpacked = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.unpack-"))
         try:
-            r3d_to_plain(src, unpacked)
+            unpack(src, unpacked)
             report = import_capture(unpacked, out, detector, scene, recording, scene_mode, scene_mesh, overwrite,
                                     progress, should_stop, mesh_stride, refine)
         finally:
@@ -156,7 +171,7 @@ def import_capture(src, out, detector: PersonDetector, scene: str = "Capture", r
         return report
     if not src.is_dir():
         raise InputFileError(src, "capture folder not found (a folder with color/, depth/, intrinsics.json, "
-                                  "or a Record3D .r3d file)")
+                                  "a Record3D .r3d file or a RealSense .bag / .db3 recording)")
     mesh = read_mesh_file(scene_mesh) if scene_mode == "mesh" else None
     intr = layout.read_intrinsics(src / "intrinsics.json")
     pairs = layout.pair_frames(src)
