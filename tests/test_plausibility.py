@@ -69,3 +69,23 @@ def test_a_giant_scan_gives_an_implausible_body_with_the_flag(anny_model, tmp_pa
     assert all(f["implausible"] for f in res.diagnostics["hypotheses"]["finished"])
     h = rest_height(m, torch.as_tensor(res.params["betas"]))
     assert h > rest_height(m, torch.as_tensor(normal.params["betas"]))
+
+
+def test_support_flags_floating_and_sunk_bodies():
+    """``check_support`` against a floor whose SDF is z: a body standing on it passes, one lifted
+    20 cm floats, one pushed 15 cm through it has sunk; no scene, nothing is checked."""
+    from core.fit.plausibility import check_support, support_distances
+
+    def floor(p):
+        return np.asarray(p)[:, 2]
+
+    cfg = PlausibilityConfig()
+    body = np.random.default_rng(0).uniform([-0.2, -0.1, 0.01], [0.2, 0.1, 1.7], (500, 3))
+    body[0, 2] = 0.003  # a heel 3 mm above the floor
+    assert check_support(body, floor, cfg) == []
+    assert support_distances(body + [0, 0, 0.2], floor) == pytest.approx((0.203, 0.0))
+    assert check_support(body + [0, 0, 0.2], floor, cfg) == ["floating: 20 cm from the nearest scene surface (> 5 cm)"]
+    assert check_support(body - [0, 0, 0.153], floor, cfg) == ["sunk 15 cm into the scene (> 10 cm)"]
+    assert check_support(body + [0, 0, 0.2], None, cfg) == []
+    off = PlausibilityConfig(max_float=0.0, max_sink=0.0)
+    assert check_support(body + [0, 0, 0.2], floor, off) == [] and check_support(body - [0, 0, 0.5], floor, off) == []

@@ -100,3 +100,23 @@ def test_the_scene_margin_follows_the_depth_noise(scene):
     noisy = ScanCleanConfig(flying=False, off_body=False, far=False, min_kept=0, noise_a=0.02, noise_b=0.0)
     assert clean_scan(p, cam, caster, None, quiet)[1]["scene"] == 0
     assert clean_scan(p, cam, caster, None, noisy)[1]["scene"] == 1
+
+
+def test_scan_scale_follows_the_depth_noise():
+    """``energy.scan_scale``: s2m_noise_sigmas depth-noise sigmas at the cleaned scan's median
+    camera depth (sigma(z) = a + b (z - 0.4)^2), clamped below; the fixed scale when off."""
+    from core.fit.config import load_config
+    from core.fit.energy import scan_scale
+
+    cam = S.default_camera(distance=3.0)  # looks along +y from y = -3: camera depth = y + 3
+    pts = np.zeros((5, 3))
+    pts[:, 1] = [-0.5, -0.2, 0.0, 0.3, 0.6]  # depths 2.5 .. 3.6 m, median 3.0
+    pts[:, 2] = 1.1
+    cfg = load_config("fz-tsv", ["terms.s2m_noise_sigmas=7", "terms.s2m_sigma_min=0.01"])
+    a, b = cfg.scan_clean.noise_a, cfg.scan_clean.noise_b
+    assert scan_scale(pts, cam, cfg) == pytest.approx(7 * (a + b * (3.0 - 0.4) ** 2), rel=1e-6)
+    near = pts.copy()
+    near[:, 1] = -2.5  # 0.5 m away: 7 sigmas are 0.9 cm, under the 2 cm floor
+    assert scan_scale(near, cam, load_config("fz-tsv", ["terms.s2m_noise_sigmas=7", "terms.s2m_sigma_min=0.02"])) == 0.02
+    fixed = load_config("fz-tsv", ["terms.s2m_noise_sigmas=0", "terms.s2m_sigma=0.2"])
+    assert scan_scale(pts, cam, fixed) == 0.2 and scan_scale(np.zeros((0, 3)), cam, cfg) == cfg.terms.s2m_sigma

@@ -44,8 +44,12 @@ class TermsConfig:
     """Scales of the robust (Geman-McClure) terms and what they read."""
 
     kp_sigma: float = field(default=100.0, metadata=_range(1e-6))        # pixels
-    s2m_sigma: float = field(default=0.2, metadata=_range(1e-6))         # metres
-    m2s_sigma: float = field(default=0.5, metadata=_range(1e-6))
+    s2m_sigma: float = field(default=0.2, metadata=_range(1e-6))         # metres, when s2m_noise_sigmas is 0
+    # > 0: the scan -> mesh scale is this many depth-noise sigmas (scan_clean.noise_a / noise_b)
+    # at the cleaned scan's median depth, at least s2m_sigma_min metres (7: about 10 cm at 3 m)
+    s2m_noise_sigmas: float = field(default=7.0, metadata=_range(0.0, 100.0))
+    s2m_sigma_min: float = field(default=0.01, metadata=_range(1e-6))
+    m2s_sigma: float = field(default=0.2, metadata=_range(1e-6))         # metres: the body model's misfit, not noise
     fz_sigma: float = field(default=0.5, metadata=_range(1e-6))
     tsv_sigma: float = field(default=0.1, metadata=_range(1e-6))
     contact_sigma: float = field(default=0.05, metadata=_range(1e-6))
@@ -118,6 +122,10 @@ class PlausibilityConfig:
     beta_bound_factor: float = field(default=1.2, metadata=_range(0.0))  # |beta| past this x the model's shape bound
     height_range: list[float] = field(default_factory=lambda: [0.9, 2.2])   # rest height, metres
     limit_margin: float = field(default=0.35, metadata=_range(0.0))          # radians past a joint limit
+    # support (the scene's SDF): a body touches something (its nearest vertex within max_float
+    # metres of the scene) and no vertex is deeper than max_sink metres inside it; 0: not checked
+    max_float: float = field(default=0.05, metadata=_range(0.0))
+    max_sink: float = field(default=0.10, metadata=_range(0.0))
 
 
 @dataclass

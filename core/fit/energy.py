@@ -21,7 +21,7 @@ from ..geometry.nearest import NearestIndex
 from . import terms as T
 from .config_schema import MethodConfig
 from .correspondences import Correspondences
-from .scan_clean import clean_scan
+from .scan_clean import clean_scan, noise_sigma
 from .term_registry import TERMS, Evaluation
 
 if TYPE_CHECKING:
@@ -65,6 +65,19 @@ class FrameContext:
     scan_clean: np.ndarray | None = None      # (M, 3) float64 world: the whole cleaned scan (before subsampling)
     scan_report: dict = field(default_factory=dict)   # ``scan_clean.clean_scan``'s counts
     shape_gain: float = 1.0   # the shape prior's weight factor from the evidence (``shape_gain``)
+    s2m_sigma: float = 0.2    # metres: the scan -> mesh term's scale (``scan_scale``)
+
+
+def scan_scale(scan: np.ndarray, camera, cfg: MethodConfig) -> float:
+    """The scan -> mesh term's Geman-McClure scale, metres: ``terms.s2m_noise_sigmas`` depth-noise
+    sigmas at the median camera depth of ``scan`` ((M, 3) world, the cleaned scan), at least
+    ``terms.s2m_sigma_min``; the fixed ``terms.s2m_sigma`` when s2m_noise_sigmas is 0 or the scan
+    is empty."""
+    tcfg = cfg.terms
+    if tcfg.s2m_noise_sigmas <= 0 or len(scan) == 0:
+        return float(tcfg.s2m_sigma)
+    z = float(np.median(camera.to_cam_np(np.asarray(scan, np.float64))[:, 2]))
+    return max(tcfg.s2m_noise_sigmas * float(noise_sigma(np.array([z]), cfg.scan_clean)[0]), tcfg.s2m_sigma_min)
 
 
 def shape_gain(n_scan: int, n_keypoints: int, tcfg) -> float:
@@ -109,7 +122,8 @@ def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameCont
         tsv=None, tsv_index=None, camera_center=torch.as_tensor(cam_c, dtype=torch.float32),
         contact_idx=contact, nonhead=nonhead, faces_np=model.faces.cpu().numpy(),
         edges=edges, surface_faces=surface_faces, flags=flags, scan_clean=clean, scan_report=scan_report,
-        shape_gain=shape_gain(len(clean), int((kp[:, 2] > 0).sum()) if kp is not None else 0, tcfg))
+        shape_gain=shape_gain(len(clean), int((kp[:, 2] > 0).sum()) if kp is not None else 0, tcfg),
+        s2m_sigma=scan_scale(clean, prep.camera, cfg))
 
 
 class Energy:

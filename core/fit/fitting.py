@@ -30,7 +30,7 @@ from . import init as fit_init
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
 from .optimizer import run_stage
-from .plausibility import check_body
+from .plausibility import check_body, check_support, support_distances
 from .zone_schedule import PendingZone, ZoneSchedule
 
 
@@ -45,7 +45,9 @@ class FitResult:
     ('terms': forward seconds summed over evaluations), evaluation counts.
     flags: see the module docstring. status: 'ok' or 'failed'.
     diagnostics: what the fit decided on the way: 'scan_clean' (``scan_clean.clean_scan``'s counts),
-    'hypotheses' (the starts tried and their energies), 'plausibility', 'recovered'.
+    'hypotheses' (the starts tried and their energies), 'plausibility' (why the body is
+    implausible, support included), 'support' (the written body's ``gap_m`` to the scene and
+    ``sink_m`` into it, ``plausibility.support_distances``), 'recovery'.
     """
 
     params: dict
@@ -214,7 +216,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         loss = _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
         if not rest:
             loss = loss0
-        reasons = check_body(model, q, cfg.plausibility)
+        reasons = check_body(model, q, cfg.plausibility) + _support_reasons(ctx, model, q, cfg)
         finals.append((loss, label, q, records, fl, reasons))
     plausible = [f for f in finals if not f[5]]
     pool = plausible if plausible else finals
@@ -232,6 +234,16 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     if reasons:
         diagnostics["plausibility"] = reasons
     return chosen
+
+
+def _support_reasons(ctx, model, params: dict, cfg: MethodConfig) -> list[str]:
+    """``plausibility.check_support`` of the body ``params`` against the frame's scene."""
+    sdf = getattr(ctx.prep, "sdf", None)
+    if sdf is None:
+        return []
+    with torch.no_grad():
+        verts = model(**params).vertices[0].numpy()
+    return check_support(verts, ctx.prep.sdf_np, cfg.plausibility)
 
 
 def _went_wrong(ctx, model, params, previous, rcfg) -> list[str]:
@@ -408,6 +420,9 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
             next_zone = zones.build_next(next_frame, out.joints[0, 0].numpy(), verts)
         if result.status == "ok":
             result.metrics = _metrics(scene_prep, ctx.scan_clean, result.vertices, result.internal_points)
+            if getattr(scene_prep, "sdf", None) is not None:
+                gap, sink = support_distances(result.vertices, scene_prep.sdf_np)
+                diagnostics["support"] = {"gap_m": round(gap, 4), "sink_m": round(sink, 4)}
     timings["total"] = time.perf_counter() - t_start
     result.timings = timings
     result.diagnostics = {"scan_clean": ctx.scan_report, **diagnostics}

@@ -132,7 +132,7 @@ def _hands_face(ev: Evaluation):
 def _s2m(ev: Evaluation):
     c, e = ev.ctx, ev.energy
     surface = T.dense_surface(ev.verts, c.edges, c.surface_faces)[e.dense_vis_idx]
-    return T.s2m(c.scan, surface, ev.terms_cfg.s2m_sigma, sq=ev.sq("s2m"))
+    return T.s2m(c.scan, surface, c.s2m_sigma, sq=ev.sq("s2m"))
 
 
 @register_term("m2s", needs=("scan",), visibility=True)
