@@ -351,12 +351,13 @@ def match_render_to_camera(b: Builder, scene, camera_obj, fx: float, fy: float, 
     b.set_later(scene, "camera", camera_obj)
 
 
-def camera_background(b: Builder, camera_obj, image_path: str, flip_x: bool = False):
+def camera_background(b: Builder, camera_obj, image_path: str, flip_x: bool = False, frames: int | None = None):
     """Load ``image_path`` and show it behind the camera's view (viewport camera view).
 
     flip_x mirrors it horizontally (PROX's calibration is in the mirrored image frame, the
-    files are not mirrored). Returns the image, or None when the file cannot be read (nothing
-    is left behind then).
+    files are not mirrored). frames: ``image_path`` is the first of a numbered image sequence of
+    this many pictures, shown one per Blender frame from frame 1. Returns the image, or None
+    when the file cannot be read (nothing is left behind then).
     """
     before = set(bpy.data.images.keys())
     try:
@@ -371,9 +372,16 @@ def camera_background(b: Builder, camera_obj, image_path: str, flip_x: bool = Fa
     if created:
         b.track(img)
     cam = camera_obj.data
+    if frames is not None:
+        img.source = "SEQUENCE"
     bg = cam.background_images.new()
     bg.source = "IMAGE"
     bg.image = img
+    if frames is not None:
+        bg.image_user.frame_duration = int(frames)
+        bg.image_user.frame_start = 1
+        bg.image_user.frame_offset = 0
+        bg.image_user.use_auto_refresh = True
     bg.use_flip_x = bool(flip_x)
     bg.frame_method = "STRETCH"
     bg.alpha = 1.0

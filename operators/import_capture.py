@@ -1,7 +1,9 @@
 """``fz.import_capture``: your own RGB-D capture (a folder with ``color/``, ``depth/`` and
-``intrinsics.json``, a Record3D ``.r3d`` file or a RealSense ``.bag`` / ``.db3`` recording) turned into a PROX-layout dataset by ``fz capture import`` (keypoints and
-person mask by the built-in detector, the room from the capture), then its room and camera
-imported (``fz.import_scene``), ready for Fit Body / Fit Sequence.
+``intrinsics.json``, a Record3D ``.r3d`` file or a RealSense ``.bag`` / ``.db3`` recording)
+turned into a PROX-layout dataset by ``fz capture import`` (keypoints and person mask by the
+built-in detector, the room from the capture), then its room and camera imported
+(``fz.import_scene``), the detected keypoints drawn on the frames behind the camera view,
+ready for Fit Body / Fit Sequence.
 
 The import runs in a worker thread (``job_operator``): progress per frame in the status bar, Esc
 cancels between frames and leaves nothing on disk (the dataset is built in a hidden folder and
@@ -45,6 +47,9 @@ class FZ_OT_import_capture(JobOperator, bpy.types.Operator):
     overwrite: BoolProperty(name="Replace", default=False, options={"SKIP_SAVE"},
                             description="Replace a dataset folder that is not empty")
     import_room: BoolProperty(name="Import the room and camera", default=True, options={"SKIP_SAVE"})
+    show_keypoints: BoolProperty(name="Keypoints behind the camera view", default=True, options={"SKIP_SAVE"},
+                                 description="Show the detected keypoints drawn on each frame behind the camera's "
+                                             "view (an image sequence that follows the timeline)")
 
     def invoke(self, context, event):
         if not self.directory and not self.filepath:  # from the panel: choose the folder first, then run modal
@@ -84,7 +89,28 @@ class FZ_OT_import_capture(JobOperator, bpy.types.Operator):
                 bpy.ops.fz.import_scene()
             except RuntimeError as e:
                 self.report({"WARNING"}, f"Import Capture: the dataset is written, but its room could not be imported: {e}")
+            else:
+                if self.show_keypoints:
+                    self._show_keypoints(context, report)
         return {"FINISHED"}
+
+    def _show_keypoints(self, context, report) -> None:
+        """The keypoint pictures (``core.capture.keypoint_preview``) as the capture camera's
+        background sequence, in place of the plain colour image (hidden, not removed)."""
+        from ..core.capture.keypoint_preview import PREVIEW_DIR, preview_name
+        from ..fz_blender_addon import convert
+        from .import_scene import existing_camera
+
+        first = report.out / PREVIEW_DIR / report.recording / preview_name(0)
+        cam = existing_camera(context.scene, report.scene)
+        if cam is None or not first.is_file():
+            self.report({"WARNING"}, f"Import Capture: no camera or no keypoint pictures ({first}) to show")
+            return
+        with convert.Builder(context.scene) as b:
+            for bg in cam.data.background_images:
+                b.set_later(bg, "show_background_image", False)
+            if convert.camera_background(b, cam, str(first), flip_x=False, frames=len(report.frames)) is None:
+                raise RuntimeError(f"{first}: cannot read the keypoint picture")
 
 
 CLASSES = (FZ_OT_import_capture,)

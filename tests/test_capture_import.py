@@ -342,3 +342,37 @@ def test_the_documented_example_intrinsics_read():
     intr = read_intrinsics(Path(__file__).resolve().parent.parent / "docs" / "capture_intrinsics.example.json")
     assert intr.color.dist.size == 8 and intr.depth is not None and intr.depth.dist.size == 8
     assert (intr.color.width, intr.color.height, intr.depth.width, intr.depth.height) == (1280, 720, 640, 576)
+
+
+def test_keypoint_pictures_draw_the_confident_keypoints_and_limbs():
+    from core.capture.keypoint_preview import draw_body25, preview_name
+
+    img = np.zeros((100, 200, 3), np.uint8)
+    kp = np.zeros((25, 3))
+    kp[1] = (50, 40, 1.0)    # neck
+    kp[8] = (50, 90, 1.0)    # mid-hip: the limb 1-8 joins them
+    kp[4] = (150, 50, 0.05)  # a wrist below the confidence floor
+    out = draw_body25(img, kp)
+    assert img.max() == 0  # drawn on a copy
+    assert tuple(out[40, 50]) == (255, 220, 40)  # a confident joint: yellow
+    assert out[65, 50].max() > 200  # on the limb between them
+    assert out[50, 150].max() == 0 and out[10, 10].max() == 0  # not drawn / nothing there
+    assert preview_name(0) == "keypoints_00001.jpg"
+
+
+@pytest.mark.slow  # writes a dataset (a few seconds)
+def test_import_writes_a_keypoint_picture_per_imported_frame(tmp_path):
+    import cv2
+
+    cap = write_plain_capture(tmp_path / "cap", frames=3, person_in=[True, False, True])
+    report = import_capture(cap.root, tmp_path / "data", RedDetector())
+    pics = sorted((tmp_path / "data" / "keypoints_preview" / "Capture_00001_01").iterdir())
+    # numbered by the frame's place in the recording (its Blender frame), not by the source frame
+    assert [p.name for p in pics] == ["keypoints_00001.jpg", "keypoints_00002.jpg"] and len(report.frames) == 2
+    ds = ProxDataset(tmp_path / "data")
+    f = ds.load_frame("Capture_00001_01", report.frames[1])
+    pic = cv2.imread(str(pics[1]))[:, :, ::-1]
+    assert pic.shape == f.color.shape
+    x, y = (int(round(v)) for v in f.keypoints[1, :2])  # the neck, in the loaded (calibration) frame
+    assert np.abs(pic[y, x].astype(int) - f.color[y, x].astype(int)).sum() > 100
+    assert np.abs(pic[5, 5].astype(int) - f.color[5, 5].astype(int)).max() < 12  # elsewhere the frame itself

@@ -54,6 +54,11 @@ def _child(work: Path, out: Path) -> None:
         facts["files"] = sorted(p.name for p in (work / "data").iterdir()) if (work / "data").is_dir() else []
         facts["new_objects"] = sorted(o.get("fz_kind", o.type) for o in bpy.data.objects)[:10]
         facts["objects_added"] = len(bpy.data.objects) - before
+        cam = next(o for o in scene.objects if o.type == "CAMERA" and o.get("fz_scene"))
+        facts["backgrounds"] = [{"file": bg.image.filepath if bg.image else None,
+                                 "source": bg.image.source if bg.image else None, "shown": bg.show_background_image,
+                                 "frames": bg.image_user.frame_duration, "flip_x": bg.use_flip_x}
+                                for bg in cam.data.background_images]
         # a bad capture: no intrinsics.json
         bad = write_plain_capture(work / "bad", frames=1)
         (bad.root / "intrinsics.json").unlink()
@@ -90,6 +95,11 @@ def test_import_capture_operator(tmp_path):
     assert f["data_root"] == str(tmp_path / "data") and f["recording"] == "Capture_00001_01"
     assert {"calibration", "recordings", "keypoints", "cam2world", "scenes", "capture.json"} <= set(f["files"])
     assert f["objects_added"] == 2, f["new_objects"]  # the room and the colour camera (Import Scene)
+    # behind the camera view: the colour image (hidden) and the keypoint pictures, one per frame
+    plain, kp = f["backgrounds"]
+    assert plain["source"] == "FILE" and not plain["shown"] and plain["flip_x"]
+    assert kp["shown"] and kp["source"] == "SEQUENCE" and kp["frames"] == 2 and not kp["flip_x"]
+    assert kp["file"].endswith("keypoints_preview/Capture_00001_01/keypoints_00001.jpg")
     assert "intrinsics.json: file not found" in (f["bad"]["error"] or ""), f["bad"]
     assert f["bad_objects_added"] == 0 and not f["bad_written"] and f["settings_kept"]
     assert f["r3d"]["result"] == ["FINISHED"], f["r3d"]

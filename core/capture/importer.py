@@ -7,6 +7,7 @@ into place at the end, so a failed or cancelled import leaves nothing)::
     calibration/{Color,IR}.json                  the capture's cameras resampled to 1920x1080 / 512x424
     recordings/<Scene>_<NNNNN>_<NN>/{Color/*.jpg, Depth/*.png, BodyIndexColor/*.png}   mirrored like PROX
     keypoints/<rec>/<frame>_keypoints.json       the detector's BODY_25 (OpenPose JSON)
+    keypoints_preview/<rec>/keypoints_<N>.jpg    each frame with its keypoints drawn (``keypoint_preview``)
     cam2world/<Scene>.json                       colour camera -> world (z up, floor at z = 0)
     scenes/<Scene>.ply                           the room, world frame
     capture.json                                 what was done: frames imported and failed (why), room, timings
@@ -34,6 +35,7 @@ from ..data.types import CameraIntrinsics
 from ..errors import FZError, InputFileError, ParameterError
 from . import layout, resample, room
 from .detector import PersonDetector, mask_png, openpose_doc
+from .keypoint_preview import PREVIEW_DIR, preview_jpg, preview_name
 from .mask_refine import refine_mask
 
 DEPTH_UNITS_PER_METRE = 8000.0  # the PROX depth PNG: metres = value / 8 / 1000
@@ -236,6 +238,8 @@ def _import(src, tmp, out, intr, pairs, detector, scene, rec, scene_mode, scene_
             atomic_write_bytes(rdir / "Depth" / f"{name}.png", _png(cv2.flip(raw, 1)))
             atomic_write_bytes(rdir / "BodyIndexColor" / f"{name}.png", _png(cv2.flip(mask_png(det.mask), 1)))
             atomic_write_json(tmp / "keypoints" / rec / f"{name}_keypoints.json", openpose_doc(det.keypoints))
+            atomic_write_bytes(tmp / PREVIEW_DIR / rec / preview_name(len(report.frames)),
+                               preview_jpg(rgb_out, det.keypoints))
             report.frames.append(name)
         f = time.perf_counter()
         t["read"] += b - a

@@ -13,6 +13,10 @@ import numpy as np
 from ..errors import InputFileError
 from .calibration import read_json
 
+# OpenPose BODY_25 limbs (keypoint index pairs), the pairs OpenPose draws.
+BODY25_LIMBS = ((1, 8), (1, 2), (1, 5), (2, 3), (3, 4), (5, 6), (6, 7), (8, 9), (9, 10), (10, 11), (8, 12),
+                (12, 13), (13, 14), (1, 0), (0, 15), (15, 17), (0, 16), (16, 18), (14, 19), (19, 20), (14, 21),
+                (11, 22), (22, 23), (11, 24))
 MAX_KEYPOINT_BYTES = 16 * 1024 * 1024  # an OpenPose file of a crowd is a few hundred kB
 MIN_CONF = 0.1  # keypoints below this confidence do not count when picking a person
 _PARTS = {  # output name -> (OpenPose key, rows)

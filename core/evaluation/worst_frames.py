@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.keypoints import BODY25_LIMBS
 from ..errors import FZError, ParameterError
 from .failures import finite
 from .tables import methods_in
@@ -38,10 +39,6 @@ DEFAULT_COUNT = 12
 FIG_WIDTH_PX = 960
 _DPI = 100
 _MAX_SCAN_POINTS = 20000
-# OpenPose BODY_25 limbs (keypoint index pairs), the pairs OpenPose draws.
-BODY25_LIMBS = ((1, 8), (1, 2), (1, 5), (2, 3), (3, 4), (5, 6), (6, 7), (8, 9), (9, 10), (10, 11), (8, 12),
-                (12, 13), (13, 14), (1, 0), (0, 15), (15, 17), (0, 16), (16, 18), (14, 19), (19, 20), (14, 21),
-                (11, 22), (22, 23), (11, 24))
 _IMAGE_RE = re.compile(r"^\d{2,}_.*\.png$")
 
 
