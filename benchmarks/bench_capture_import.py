@@ -52,7 +52,7 @@ def main():
     print("| step | s/frame |\n|---|---|")
     for key, label in (("read", "read colour + depth"), ("detect", "detector (MediaPipe pose + segmentation)"),
                        ("convert", "undistort/resample colour + depth, mask refinement, person in depth"),
-                       ("write", "encode + write jpg, 2 png, json")):
+                       ("write", "encode + write jpg, 2 png, json, the keypoint picture")):
         print(f"| {label} | {med[key] / n:.3f} |")
     per = sum(med[k] for k in ("read", "detect", "convert", "write")) / n
     print(f"| **per frame** | **{per:.3f}** |")

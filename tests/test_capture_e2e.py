@@ -14,7 +14,7 @@ import json
 import numpy as np
 import pytest
 
-JPE_BOUND_MM = 80.0  # measured 43 mm (the same frame from synthetic keypoints and the true scene: 25 mm)
+JPE_BOUND_MM = 80.0  # measured 46 mm (the same frame from synthetic keypoints and the true scene: 21 mm)
 
 
 @pytest.mark.slow
