@@ -12,7 +12,8 @@ from dataclasses import dataclass
 @dataclass
 class CaptureRequest:
     """source: the capture folder (or a ``CAPTURE_FILES`` file); out: the dataset folder to write
-    ('' = ``<source>_fz`` beside it); scene_mode: capture | mesh | none; scene_mesh: a mesh path for 'mesh'; overwrite."""
+    ('' = ``<source>_fz`` beside it); scene_mode: capture | mesh | none; scene_mesh: a mesh path
+    for 'mesh'; overwrite."""
 
     source: str
     out: str = ""

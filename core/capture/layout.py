@@ -94,7 +94,7 @@ def read_intrinsics(path) -> CaptureIntrinsics:
                    "distortion": [k1, k2, p1, p2, k3]},   OpenCV's order; 4, 5, 8, 12 or 14 numbers
          "depth": {...same keys...},          optional: omit when depth is registered to colour
          "depth_to_color": [[4x4]],           optional (needs "depth"): depth camera -> colour camera, metres
-         "depth_scale": 0.001}                metres per unit of a uint16 depth PNG (not needed for .npy)
+         "depth_scale": 0.001}                metres per unit of a uint16 depth PNG (not needed for .npy / .exr)
 
     ``InputFileError`` naming the file and the key on anything missing or malformed.
     """
