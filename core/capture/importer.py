@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from ..data.atomic import atomic_write_bytes, atomic_write_json
+from ..data.file_bytes import encode_jpg, encode_ply, encode_png
 from ..data.prox import read_mesh_file
 from ..data.types import CameraIntrinsics
 from ..errors import FZError, InputFileError, ParameterError
@@ -71,27 +72,6 @@ class ImportReport:
                 "scene_mode": self.scene_mode, "floor": self.floor, "alignment": self.alignment,
                 "depth_clipped_pixels": self.depth_clipped,
                 "seconds": {k: round(v, 3) for k, v in self.seconds.items()}, "notes": self.notes}
-
-
-def _png(img) -> bytes:
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise FZError("could not encode a PNG")
-    return buf.tobytes()
-
-
-def _jpg(img, quality: int = 95) -> bytes:
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:
-        raise FZError("could not encode a JPEG")
-    return buf.tobytes()
-
-
-def _ply(vertices, faces) -> bytes:
-    import trimesh
-
-    data = trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply")
-    return data if isinstance(data, bytes) else str(data).encode()
 
 
 def _depth_camera(intr: layout.CaptureIntrinsics, depth_shape: tuple[int, int], first_depth: Path) -> CameraIntrinsics:
@@ -234,9 +214,9 @@ def _import(src, tmp, out, intr, pairs, detector, scene, rec, scene_mode, scene_
             raw = np.round(depth_out.astype(np.float64) * DEPTH_UNITS_PER_METRE)
             report.depth_clipped += int(np.count_nonzero(raw > 65535))
             raw = np.where(raw > 65535, 0, raw).astype(np.uint16)
-            atomic_write_bytes(rdir / "Color" / f"{name}.jpg", _jpg(cv2.flip(rgb_out[:, :, ::-1], 1)))
-            atomic_write_bytes(rdir / "Depth" / f"{name}.png", _png(cv2.flip(raw, 1)))
-            atomic_write_bytes(rdir / "BodyIndexColor" / f"{name}.png", _png(cv2.flip(mask_png(det.mask), 1)))
+            atomic_write_bytes(rdir / "Color" / f"{name}.jpg", encode_jpg(cv2.flip(rgb_out[:, :, ::-1], 1), 95))
+            atomic_write_bytes(rdir / "Depth" / f"{name}.png", encode_png(cv2.flip(raw, 1)))
+            atomic_write_bytes(rdir / "BodyIndexColor" / f"{name}.png", encode_png(cv2.flip(mask_png(det.mask), 1)))
             atomic_write_json(tmp / "keypoints" / rec / f"{name}_keypoints.json", openpose_doc(det.keypoints))
             atomic_write_bytes(tmp / PREVIEW_DIR / rec / preview_name(len(report.frames)),
                                preview_jpg(rgb_out, det.keypoints))
@@ -295,7 +275,7 @@ def _room(tmp, report, scene, scene_mode, scene_mesh, mesh, far, first_room, dep
         v, f = room.floor_quad(cam2world)
         report.notes.append("no room (--scene none): the scene is only a floor slab, so fit with --method "
                             "smplify-d; PROX-D and FZ-TSV need the room's furniture to mean anything")
-    atomic_write_bytes(tmp / "scenes" / f"{scene}.ply", _ply(v, f))
+    atomic_write_bytes(tmp / "scenes" / f"{scene}.ply", encode_ply(v, f))
     atomic_write_json(tmp / "cam2world" / f"{scene}.json", cam2world.tolist())
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..data.file_bytes import encode_jpg
 from ..data.keypoints import BODY25_LIMBS
 
 MIN_CONF = 0.1   # keypoints below this are not drawn
@@ -47,7 +48,4 @@ def draw_body25(rgb: np.ndarray, keypoints: np.ndarray, min_conf: float = MIN_CO
 
 def preview_jpg(rgb: np.ndarray, keypoints: np.ndarray, quality: int = 85) -> bytes:
     """``draw_body25`` encoded as a JPEG file."""
-    ok, buf = cv2.imencode(".jpg", draw_body25(rgb, keypoints)[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
-        raise RuntimeError("JPEG encoding failed")
-    return buf.tobytes()
+    return encode_jpg(draw_body25(rgb, keypoints)[:, :, ::-1], quality)

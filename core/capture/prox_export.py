@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ..data.atomic import atomic_write_bytes, atomic_write_json
+from ..data.file_bytes import encode_png
 from ..data.prox import ProxDataset
 from ..errors import FZError
 
@@ -41,9 +41,7 @@ def export_plain(data, recording: str, out, frames: list[str] | None = None) -> 
     for name in names:
         f = ds.load_frame(recording, name)
         assert f.color is not None
-        ok, buf = cv2.imencode(".png", f.color[:, :, ::-1])
-        atomic_write_bytes(out / "color" / f"{name}.png", buf.tobytes())
+        atomic_write_bytes(out / "color" / f"{name}.png", encode_png(f.color[:, :, ::-1]))
         raw = np.clip(np.round(f.depth_m.astype(np.float64) / PLAIN_DEPTH_SCALE), 0, 65535).astype(np.uint16)
-        ok, buf = cv2.imencode(".png", raw)
-        atomic_write_bytes(out / "depth" / f"{name}.png", buf.tobytes())
+        atomic_write_bytes(out / "depth" / f"{name}.png", encode_png(raw))
     return list(names)

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from ..data.atomic import atomic_write_bytes, atomic_write_json
+from ..data.file_bytes import encode_png
 from ..errors import InputFileError, ParameterError
 
 EXTENSIONS = (".bag", ".db3")
@@ -95,13 +96,6 @@ def _rgb(rs, frame, path: Path) -> np.ndarray:
     raise InputFileError(path, f"colour format {fmt} is not supported (rgb8, bgr8, rgba8, bgra8, yuyv)")
 
 
-def _png(img) -> bytes:
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:  # pragma: no cover - OpenCV encodes any uint8 / uint16 image
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
-
-
 def realsense_to_plain(path, out, max_frames: int | None = None) -> int:
     """Play the RealSense recording ``path`` (``.bag`` / ``.db3``) into the plain capture folder
     ``out``; returns the number of frames written. ``InputFileError`` naming the file when the
@@ -151,7 +145,7 @@ def realsense_to_plain(path, out, max_frames: int | None = None) -> int:
                 img = np.asanyarray(frame.get_data()).astype(np.uint16)
             else:
                 img = _rgb(rs, frame.as_video_frame(), path)[:, :, ::-1]
-            atomic_write_bytes(raw / f"{kind}_{i:06d}.png", _png(img))
+            atomic_write_bytes(raw / f"{kind}_{i:06d}.png", encode_png(img))
             seen[kind].append(float(frame.get_timestamp()))
         except Exception as e:  # reported after the playback, never lost in the SDK's thread
             seen["errors"].append(e)

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import FitError, FZError, InputFileError, ParameterError
 from .atomic import atomic_write_bytes, atomic_write_text
+from .file_bytes import encode_ply
 
 # PROX's result keys and their shapes (SMPL-X, 12 hand PCA components, VPoser 32-d code).
 PROX_SHAPES: dict[str, tuple[int, ...]] = {
@@ -142,13 +143,6 @@ def _json_safe(value):
     raise ParameterError(f"metric value of type {type(value).__name__} cannot be written to JSON")
 
 
-def _mesh_bytes(vertices_world: np.ndarray, faces: np.ndarray) -> bytes:
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices=vertices_world, faces=faces, process=False, validate=False)
-    return cast(bytes, mesh.export(file_type="ply", encoding="binary"))
-
-
 def _check_mesh(vertices_world, faces) -> tuple[np.ndarray, np.ndarray]:
     verts = _to_numpy("vertices_world", vertices_world)
     if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) == 0:
@@ -183,7 +177,7 @@ def write_fit(out_root, recording: str, frame: str, params: dict, vertices_world
     arrays = {str(k): _to_numpy(str(k), v) for k, v in params.items()}
     verts, faces = _check_mesh(vertices_world, faces)
     payloads = {  # serialise everything before touching the disk
-        "mesh": _mesh_bytes(verts, faces),
+        "mesh": encode_ply(verts, faces),
         "metrics": json.dumps(_json_safe(dict(metrics or {})), indent=2, allow_nan=False) + "\n",
         "pkl": pickle.dumps(_prox_dict(arrays, body_model_name), protocol=pickle.HIGHEST_PROTOCOL),
     }

@@ -23,13 +23,13 @@ import io
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import cast
 
 import cv2
 import numpy as np
 import torch
 
 from ..data.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text
+from ..data.file_bytes import encode_jpg, encode_ply, encode_png
 from ..errors import FZError
 from ..geometry.grid import DenseGrid, grid_points
 from ..geometry.raycast import RayCaster
@@ -152,27 +152,10 @@ def _preview(color, kp, depth, mask) -> np.ndarray:
     return np.hstack([c, d, cv2.cvtColor(m, cv2.COLOR_GRAY2BGR)])
 
 
-def _png(img) -> bytes:
-    ok, buf = cv2.imencode(".png", img)
-    return buf.tobytes()
-
-
-def _jpg(img, quality=92) -> bytes:
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    return buf.tobytes()
-
-
 def _npz(**arrays) -> bytes:
     bio = io.BytesIO()
     np.savez_compressed(bio, **arrays)
     return bio.getvalue()
-
-
-def _ply(vertices, faces) -> bytes:
-    import trimesh
-
-    # a binary PLY: trimesh's export returns bytes for it (its annotation covers every format)
-    return cast(bytes, trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply"))
 
 
 def generate(out, config: SynthConfig, model=None, progress=True, overwrite=False) -> list[dict]:
@@ -265,7 +248,7 @@ def _write_recording(out, config, model, rig, spec, support, cam, view, target, 
     cam2world = kinect.look_at(cam, target)
     rec = f"{spec.name}_{rec_idx + 1:05d}_01"
     scene_v = spec.vertices.astype(np.float32)
-    atomic_write_bytes(out / "scenes" / f"{spec.name}.ply", _ply(scene_v, spec.faces))
+    atomic_write_bytes(out / "scenes" / f"{spec.name}.ply", encode_ply(scene_v, spec.faces))
     atomic_write_json(out / "cam2world" / f"{spec.name}.json", cam2world.tolist())
     lo, hi = _sdf_bounds(spec)
     grid = DenseGrid(spec.sdf(grid_points(lo, hi, config.sdf_dim)).reshape((config.sdf_dim,) * 3), lo, hi)
@@ -291,9 +274,9 @@ def _write_recording(out, config, model, rig, spec, support, cam, view, target, 
         ratio = detections.visible_ratio(v, faces, spec.vertices, spec.faces, cam, in_depth_view)
         depth_raw = np.clip(np.round(img["depth_m"] * 8000.0), 0, 65535).astype(np.uint16)
         mask_png = np.where(img["mask"], 0, 255).astype(np.uint8)
-        atomic_write_bytes(rdir / "Color" / f"{fname}.jpg", _jpg(cv2.flip(cv2.cvtColor(img["color"], cv2.COLOR_RGB2BGR), 1)))
-        atomic_write_bytes(rdir / "Depth" / f"{fname}.png", _png(cv2.flip(depth_raw, 1)))
-        atomic_write_bytes(rdir / "BodyIndexColor" / f"{fname}.png", _png(cv2.flip(mask_png, 1)))
+        atomic_write_bytes(rdir / "Color" / f"{fname}.jpg", encode_jpg(cv2.flip(cv2.cvtColor(img["color"], cv2.COLOR_RGB2BGR), 1), 92))
+        atomic_write_bytes(rdir / "Depth" / f"{fname}.png", encode_png(cv2.flip(depth_raw, 1)))
+        atomic_write_bytes(rdir / "BodyIndexColor" / f"{fname}.png", encode_png(cv2.flip(mask_png, 1)))
         atomic_write_json(out / "keypoints" / rec / f"{fname}_keypoints.json", detections.openpose_json(kp))
         gt = {k: p[k][0].numpy() for k in ("global_orient", "transl", "body_pose", "betas")}
         gt.update(vertices_world=v.astype(np.float32), joints_world=o.joints[0].numpy(),
@@ -303,7 +286,7 @@ def _write_recording(out, config, model, rig, spec, support, cam, view, target, 
                   support=np.array(support.kind), view=np.array(view), mask_true=np.packbits(img["mask_true"]))
         atomic_write_bytes(out / "ground_truth" / rec / f"{fname}.npz", _npz(**gt))
         if config.previews:
-            atomic_write_bytes(out / "previews" / rec / f"{fname}.png", _png(_preview(img["color"], kp, img["depth_m"], img["mask"])))
+            atomic_write_bytes(out / "previews" / rec / f"{fname}.png", encode_png(_preview(img["color"], kp, img["depth_m"], img["mask"])))
         rows.append({"recording": rec, "frame": fname, "scene_type": spec.scene_type,
                      "visible_ratio": round(ratio, 4), "visibility_bin": visibility_bin(ratio)})
     return rows
