@@ -77,15 +77,26 @@ def test_scene_points_flying_pixels_and_strays_are_dropped_and_the_body_kept(sce
     assert not rep["fallback"]
 
 
-def test_switched_off_or_nothing_left_keeps_the_scan(scene):
+def test_switched_off_too_few_left_or_a_small_body(scene):
     cam, caster, _ = scene
     rng = np.random.default_rng(0)
     floor = np.c_[rng.uniform(-0.5, 0.5, (300, 2)), np.zeros(300)]
     kept, rep = clean_scan(floor, cam, caster, None, ScanCleanConfig(use=False))
     assert len(kept) == len(floor) and rep["kept"] == len(floor)
-    # a scan the scene explains entirely: cleaning would leave nothing, so the raw scan stays
-    kept, rep = clean_scan(floor, cam, caster, None, ScanCleanConfig())
-    assert rep["fallback"] and len(kept) == len(floor)
+    # a scan the scene explains but for a few flying pixels (a mask's edge on the furniture):
+    # it is not the person, and the frame goes without depth
+    fly = np.array([0.0, 0.5, 1.0]) + rng.normal(0, 0.2, (8, 3))
+    kept, rep = clean_scan(np.concatenate([floor, fly]), cam, caster, None, ScanCleanConfig())
+    assert rep["too_few"] and len(kept) == 0 and rep["kept"] == 0 and rep["scene"] == len(floor)
+    # a small visible body part (40 points) that the heuristic tests would thin below min_kept:
+    # those tests are undone, the scene test is not
+    hand = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.01, (40, 3))
+    box = np.array([[300.0, 300.0, 0.9]] * 4 + [[310.0, 310.0, 0.9]])   # keypoints far from the hand
+    kp = np.zeros((25, 3))
+    kp[:5] = box
+    kept, rep = clean_scan(np.concatenate([floor, hand]), cam, caster, kp, ScanCleanConfig())
+    assert rep["fallback"] and not rep["too_few"] and rep["off_body"] == 0
+    assert len(kept) == len(hand) and rep["scene"] == len(floor)
     nan = np.full((5, 3), np.nan)
     kept, rep = clean_scan(np.concatenate([floor, nan]), cam, caster, None, ScanCleanConfig(scene=False))
     assert rep["total"] == len(floor) and np.isfinite(kept).all()
@@ -96,8 +107,10 @@ def test_the_scene_margin_follows_the_depth_noise(scene):
     dropped as scene when it is large."""
     cam, caster, (lo, hi) = scene
     p = np.array([[0.0, 3.5 - 0.02, 1.1]])
-    quiet = ScanCleanConfig(flying=False, off_body=False, far=False, min_kept=0, noise_a=0.001, noise_b=0.0)
-    noisy = ScanCleanConfig(flying=False, off_body=False, far=False, min_kept=0, noise_a=0.02, noise_b=0.0)
+    quiet = ScanCleanConfig(flying=False, off_body=False, far=False, min_kept=0, min_points=0, noise_a=0.001,
+                            noise_b=0.0)
+    noisy = ScanCleanConfig(flying=False, off_body=False, far=False, min_kept=0, min_points=0, noise_a=0.02,
+                            noise_b=0.0)
     assert clean_scan(p, cam, caster, None, quiet)[1]["scene"] == 0
     assert clean_scan(p, cam, caster, None, noisy)[1]["scene"] == 1
 

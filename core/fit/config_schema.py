@@ -111,7 +111,10 @@ class ScanCleanConfig:
     bbox_min_conf: float = field(default=0.2, metadata=_range(0.0, 1.0))
     bbox_min_keypoints: int = field(default=4, metadata=_range(1, 25))
     max_extent: float = field(default=1.3, metadata=_range(0.1, 10.0))        # metres from the median
-    min_kept: int = field(default=50, metadata=_range(0))                     # fewer: keep the raw scan
+    min_kept: int = field(default=50, metadata=_range(0))   # fewer: undo the tests after the scene test
+    # fewer points than this left after the scene test: the scan is not the person (a mask's edge
+    # on the furniture, flying pixels) and the frame is fitted without depth
+    min_points: int = field(default=30, metadata=_range(0))
 
 
 @dataclass

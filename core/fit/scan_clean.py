@@ -21,8 +21,12 @@ them. Four tests, in this order, each on the points the previous ones kept:
 
 ``clean_scan`` returns the kept points and a report of the counts (written to the frame's metrics
 JSON). When the tests would keep fewer than ``min_kept`` points of a scan that had more, the
-scan is left as it was and the report says so (``fallback``): cleaning must not turn a hard
-frame into a frame without depth.
+heuristic tests (2-4) are undone and the report says so (``fallback``): they must not turn a
+hard frame into a frame without depth. The scene test is never undone: the scene explains
+those points. When fewer than ``min_points`` are left after it, what is left is not a visible
+body part (on the evaluation sets, such scans were a mask's edge on the furniture and flying
+pixels, none on the person) and the scan is dropped (``too_few``): the frame is fitted without
+depth.
 """
 from __future__ import annotations
 
@@ -92,14 +96,16 @@ def clean_scan(points: np.ndarray, camera, raycaster, keypoints, cfg: ScanCleanC
     ``Camera``. raycaster: a ``RayCaster`` over the scene mesh (``ScenePrep.mesh_raycaster``;
     None: no scene test). keypoints: (25, 3)
     or None. Returns ((M, 3) float64 kept points, report) with report = {'total', one count
-    per test in ``TESTS`` (points that test dropped), 'kept', 'fallback'}.
+    per test in ``TESTS`` (points that test dropped), 'kept', 'fallback', 'too_few'}.
     """
     p = np.asarray(points, np.float64).reshape(-1, 3)
     p = p[np.isfinite(p).all(1)]
-    report: dict = {"total": int(len(p)), **{t: 0 for t in TESTS}, "kept": int(len(p)), "fallback": False}
+    report: dict = {"total": int(len(p)), **{t: 0 for t in TESTS}, "kept": int(len(p)), "fallback": False,
+                    "too_few": False}
     if not cfg.use or len(p) == 0:
         return p, report
     kept = p
+    after_scene = p
     tests = {
         "scene": (lambda q: scene_explained(q, camera, raycaster, cfg)) if raycaster is not None and cfg.scene else None,
         "flying": (lambda q: isolated(q, cfg)) if cfg.flying else None,
@@ -113,8 +119,13 @@ def clean_scan(points: np.ndarray, camera, raycaster, keypoints, cfg: ScanCleanC
         drop = test(kept)
         report[name] = int(drop.sum())
         kept = kept[~drop]
-    if len(kept) < min(cfg.min_kept, len(p)):
-        report.update({t: 0 for t in TESTS}, fallback=True)
-        return p, report
+        if name == "scene":
+            after_scene = kept
+    if len(after_scene) < cfg.min_points:
+        report.update(kept=0, too_few=True)
+        return p[:0], report
+    if len(kept) < min(cfg.min_kept, len(after_scene)):
+        report.update({t: 0 for t in TESTS if t != "scene"}, fallback=True)
+        kept = after_scene
     report["kept"] = int(len(kept))
     return kept, report
