@@ -76,7 +76,7 @@ def test_flip_test_on_a_side_view_keeps_the_better_orientation(setup):
     assert info["flip_tested"]
     starts = {t["start"]: t["loss"] for t in info["starts"]}
     assert "sweep turned, straight legs" in starts and info["loss"] == min(starts.values())
-    assert [label for label, _ in info["candidates"]][0] == info["chosen"]
+    assert [c[0] for c in info["candidates"]][0] == info["chosen"]
     # the chosen body faces the true way (its forward axis within 90 degrees of the truth)
     from core.body.rotations import axis_angle_to_matrix
 
@@ -140,9 +140,11 @@ def test_init_race_and_warm_start_freeze(setup):
     hyp = res.diagnostics["hypotheses"]
     labels = {r["start"] for r in hyp["raced"]}
     assert {"sweep, straight legs", "sweep turned, straight legs", "sweep, seated legs"} <= labels
-    assert len(hyp["finished"]) == 2
+    # the two best with the labels as detected, and the best with them mirrored (keypoint_labels.py)
+    assert len(hyp["finished"]) == 3 and sum("mirrored labels" in f["start"] for f in hyp["finished"]) == 1
     losses = {f["start"]: f["loss"] for f in hyp["finished"]}
-    assert losses[hyp["chosen"]] == min(losses.values())
+    weighed = {k: v / cfg.init.mirror_energy_ratio if "mirrored labels" in k else v for k, v in losses.items()}
+    assert weighed[hyp["chosen"]] == min(weighed.values())
     assert res.stages[-1]["losses"][-1] == losses[hyp["chosen"]]  # the chosen one's stages are the ones kept
     # the standing body: the straight-legged start wins, and the fit is close to the truth
     assert hyp["chosen"].endswith("straight legs")

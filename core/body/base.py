@@ -36,6 +36,10 @@ BODY25_NAMES = [
     "left_big_toe", "left_small_toe", "left_heel",
     "right_big_toe", "right_small_toe", "right_heel",
 ]
+# BODY25_MIRROR[i]: the index of keypoint i's counterpart on the other side (itself on the
+# midline): ``kp[BODY25_MIRROR]`` exchanges a detection's left and right labels.
+BODY25_MIRROR = [BODY25_NAMES.index(n.replace("left_", "#").replace("right_", "left_").replace("#", "right_"))
+                 for n in BODY25_NAMES]
 
 # Vertex-set names every model provides in ``BodyModel.parts``.
 PART_NAMES = ("legs", "hands", "gluteus", "back", "thighs", "feet", "head")

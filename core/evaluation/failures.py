@@ -10,6 +10,8 @@ a few; these numbers tell the two apart. Distances in mm; shares in percent.
   human range, written but marked).
 * ``recovered``: warm-started frames whose fit went wrong and was replaced by a fresh start's
   (flag ``recovered``).
+* ``mirrored``: frames fitted to their keypoints with left and right exchanged (flag
+  ``keypoints_mirrored``: the fit found the detector had mirrored the person).
 * ``broken``: frames over the threshold plus failed frames that have ground truth, in percent of
   the scored frames plus those failed ones, so a method cannot look better by failing a frame.
 """
@@ -21,6 +23,7 @@ import numpy as np
 
 FAIL_JPE_MM = 250.0
 FAILURE_COLS = [("frames", "frames"), ("failed", "failed"), ("implausible", "implausible"), ("recovered", "recovered"),
+                ("mirrored", "mirrored labels"),
                 ("jpe", "JPE mean"), ("jpe_median", "JPE median"), ("jpe_p90", "JPE p90"),
                 ("jpe_over", f"JPE > {FAIL_JPE_MM:.0f} mm (%)"), ("broken", f"> {FAIL_JPE_MM:.0f} mm or failed (%)"),
                 ("v2v", "V2V mean"), ("v2v_median", "V2V median"), ("v2v_p90", "V2V p90")]
@@ -74,6 +77,7 @@ def failure_row(rows: list[dict], threshold: float = FAIL_JPE_MM) -> dict:
     return {"frames": len(rows), "fitted": len(ok), "failed": len(failed),
             "implausible": sum(1 for r in rows if has_flag(r, "implausible")),
             "recovered": sum(1 for r in rows if has_flag(r, "recovered")),
+            "mirrored": sum(1 for r in rows if has_flag(r, "keypoints_mirrored")),
             "scored": j["n"], "jpe": j["mean"], "jpe_median": j["median"], "jpe_p90": j["p90"], "jpe_over": j["over"],
             "jpe_over_n": over_n, "broken": 100.0 * (over_n + failed_gt) / denom if denom else float("nan"),
             "v2v": v["mean"], "v2v_median": v["median"], "v2v_p90": v["p90"]}

@@ -194,6 +194,10 @@ class InitConfig:
     legs: list[str] = field(default_factory=lambda: ["straight", "seated"],
                             metadata=_range(choices=("straight", "seated")))  # leg templates of the starts
     kabsch: bool = True              # also start from the rigid fit to the torso keypoints lifted onto the depth
+    mirror_labels: bool = True       # also race starts fitted to the keypoints with left and right exchanged
+    # a body fitted to the mirrored labels wins only with a final energy below this fraction of
+    # the energy of the best body fitted to the labels as detected (detectors are mostly right)
+    mirror_energy_ratio: float = field(default=0.8, metadata=_range(0.01, 1.0))
     kabsch_min_conf: float = field(default=0.3, metadata=_range(0.0, 1.0))
     kabsch_radius_px: float = field(default=15.0, metadata=_range(1.0))
     kabsch_behind: float = field(default=0.06, metadata=_range(0.0, 0.5))  # joint centre behind the skin, m
@@ -223,6 +227,9 @@ class WarmStartConfig:
     max_outer: int = field(default=2, metadata=_range(1))
     max_gap: int = field(default=10, metadata=_range(1))        # frames; further apart: cold start
     freeze: list[str] = field(default_factory=lambda: ["betas"], metadata=_range(choices=OPTIMISABLE))
+    # a warm frame's keypoints are mirrored when the previous fit's body matches them mirrored
+    # with less than this fraction of the error as detected (0: never)
+    mirror_ratio: float = field(default=0.6, metadata=_range(0.0, 1.0))
 
 
 @dataclass

@@ -66,6 +66,10 @@ class FrameContext:
     scan_report: dict = field(default_factory=dict)   # ``scan_clean.clean_scan``'s counts
     shape_gain: float = 1.0   # the shape prior's weight factor from the evidence (``shape_gain``)
     s2m_sigma: float = 0.2    # metres: the scan -> mesh term's scale (``scan_scale``)
+    # the keypoints as detected, and whether ``keypoints`` holds them with left and right
+    # exchanged (``keypoint_labels.py``)
+    keypoints_detected: torch.Tensor | None = None
+    labels_mirrored: bool = False
 
 
 def scan_scale(scan: np.ndarray, camera, cfg: MethodConfig) -> float:
@@ -115,7 +119,7 @@ def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameCont
     else:
         edges, surface_faces = torch.zeros((0, 2), dtype=torch.long), model.faces[:0]
     return FrameContext(
-        model=model, prep=prep, camera=prep.camera, cfg=cfg, keypoints=kp,
+        model=model, prep=prep, camera=prep.camera, cfg=cfg, keypoints=kp, keypoints_detected=kp,
         kp_weights=T.keypoint_weights(tuple(tcfg.kp_zero_weight)),
         scan=scan_t, scan_index=NearestIndex(scan) if len(scan) else None,
         scan_mean_distance=float(np.linalg.norm(scan - cam_c, axis=1).mean()) if len(scan) else 0.0,

@@ -11,7 +11,9 @@ Flags (``FitResult.flags``): the frame's own (``no_keypoints``, ``empty_scan``, 
 depth only), ``diverged`` (a stage was stopped and its last good parameters kept),
 ``outside_scene`` (the body ended more than 1 m outside the scene bounds), ``implausible`` (no
 hypothesis ended inside the human range, ``plausibility.py``; the lowest-energy body is kept),
-``recovered`` (a warm-started fit went wrong and a fresh start replaced it), ``failed`` (nothing to
+``recovered`` (a warm-started fit went wrong and a fresh start replaced it), ``keypoints_mirrored``
+(the fit used the detected keypoints with left and right exchanged: the detector mirrored the
+person, ``keypoint_labels.py``), ``failed`` (nothing to
 fit: no keypoints and no scan; the result holds the initial body and must not be trusted).
 """
 from __future__ import annotations
@@ -29,6 +31,7 @@ from ..threads import torch_threads
 from . import init as fit_init
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
+from .keypoint_labels import labels, previous_body_prefers_mirrored, set_labels
 from .optimizer import run_stage
 from .plausibility import check_body, check_support, support_distances
 from .zone_schedule import PendingZone, ZoneSchedule
@@ -179,49 +182,56 @@ def _schedule(ctx, model, cfg, stage_list, params, zones, warm, timings, records
 def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidates, zones, warm, flags,
                     timings, stages_run, diagnostics, freeze: tuple = ()) -> dict:
     """The schedule from several starts (docs/method.md, section D: hypotheses): every candidate
-    of the init (``[(label, params)]``; none: ``params`` alone) runs ``init.screen_iter``
-    iterations of the first stage (0: the whole stage); the ``init.keep`` lowest run the whole
-    schedule; the one with the lowest final energy (the last stage's, the method's whole
-    energy) among the plausible ones wins (``plausibility.py``). No plausible one: the lowest,
-    flagged ``implausible``. Returns the chosen params; its stage records join ``stages_run``."""
+    of the init (``[(label, params, mirrored)]``, ``mirrored``: the start's keypoints have left
+    and right exchanged, ``keypoint_labels.py``; none: ``params`` alone) runs ``init.screen_iter``
+    iterations of the first stage (0: the whole stage); the ``init.keep`` lowest, and the
+    lowest with mirrored labels (``_kept_starts``), run the whole schedule; the one
+    with the lowest final energy (the last stage's, the method's whole energy; a mirrored one's
+    divided by ``init.mirror_energy_ratio``) among the plausible ones wins (``plausibility.py``).
+    No plausible one: the lowest, flagged ``implausible``. Returns the chosen params (``ctx``
+    keeps the chosen start's labels); its stage records join ``stages_run``."""
     if not stage_list:
         return params
     icfg = cfg.init
-    starts = candidates if candidates else [("start", params)]
+    starts = candidates if candidates else [("start", params, ctx.labels_mirrored)]
     name0, st0 = stage_list[0]
     screen = icfg.screen_iter
     raced = []
     if len(starts) > 1:
-        for label, q in starts:
+        for label, q, mirrored in starts:
             q = {k: v.detach().clone() for k, v in q.items()}
             fl: list = []
-            rep, energy, dt = _run_stage(ctx, model, cfg, name0, st0, q, zones, warm, fl, race_iter=screen,
-                                         freeze=freeze)
+            with labels(ctx, mirrored):
+                rep, energy, dt = _run_stage(ctx, model, cfg, name0, st0, q, zones, warm, fl, race_iter=screen,
+                                             freeze=freeze)
             _record(timings, [], "race", rep, energy, dt, fl)   # the race's cost counts under "race"
             loss = float(rep.losses[-1]) if rep.losses else float("inf")
-            raced.append((loss if np.isfinite(loss) else float("inf"), label, q, rep, energy, dt, fl))
+            raced.append((loss if np.isfinite(loss) else float("inf"), label, q, mirrored, rep, energy, fl))
         raced.sort(key=lambda t: t[0])
-        kept = raced[: icfg.keep]
+        kept = _kept_starts(raced, icfg.keep)
     else:
-        kept = [(float("inf"), starts[0][0], {k: v.detach().clone() for k, v in starts[0][1].items()},
-                 None, None, 0.0, [])]
+        label, q, mirrored = starts[0]
+        kept = [(float("inf"), label, {k: v.detach().clone() for k, v in q.items()}, mirrored, None, None, [])]
     finals = []
-    for loss0, label, q, rep, energy, dt, fl in kept:
+    for loss0, label, q, mirrored, rep, energy, fl in kept:
         records: list = []
         if rep is not None and screen == 0:   # the race ran the whole first stage
             records.append(_stage_record(name0, rep, energy))
             rest = stage_list[1:]
         else:
             rest = stage_list
-        loss = _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
+        with labels(ctx, mirrored):
+            loss = _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
         if not rest:
             loss = loss0
         reasons = check_body(model, q, cfg.plausibility) + _support_reasons(ctx, model, q, cfg)
-        finals.append((loss, label, q, records, fl, reasons))
-    plausible = [f for f in finals if not f[5]]
+        finals.append((loss, label, q, mirrored, records, fl, reasons))
+    plausible = [f for f in finals if not f[6]]
     pool = plausible if plausible else finals
-    best = min(pool, key=lambda f: f[0])
-    loss, label, chosen, records, fl, reasons = best
+    # detected labels are the rule, mirrored ones the exception: their energy is weighed up
+    best = min(pool, key=lambda f: f[0] / icfg.mirror_energy_ratio if f[3] else f[0])
+    loss, label, chosen, mirrored, records, fl, reasons = best
+    set_labels(ctx, mirrored)   # the rest of the fit reads the chosen start's labels
     for f in fl:
         _add(flags, f)
     if reasons:
@@ -229,11 +239,23 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     stages_run.extend(records)
     diagnostics["hypotheses"] = {
         "raced": [{"start": r[1], "loss": r[0]} for r in raced],
-        "finished": [{"start": f[1], "loss": f[0], "implausible": f[5]} for f in finals],
+        "finished": [{"start": f[1], "loss": f[0], "implausible": f[6]} for f in finals],
         "chosen": label}
     if reasons:
         diagnostics["plausibility"] = reasons
     return chosen
+
+
+def _kept_starts(raced: list, keep: int) -> list:
+    """The starts that run the whole schedule: the ``keep`` lowest of the race (``raced``: tuples
+    sorted by loss, the labels' ``mirrored`` at index 3) fitted to the labels as detected, and
+    the lowest fitted to them mirrored in a place of its own. A few iterations of the first
+    stage tell a body from its mirrored twin poorly (on the tuning sets a mirrored start of a
+    front view often raced best, and in a shared place it pushed out the detected start that
+    would have won), so the whole energy decides between the labellings."""
+    detected = [r for r in raced if not r[3]][:keep]
+    mirrored = [r for r in raced if r[3]]
+    return detected + mirrored[:1] if detected else mirrored[:keep]
 
 
 def _support_reasons(ctx, model, params: dict, cfg: MethodConfig) -> list[str]:
@@ -280,6 +302,7 @@ def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, fl
     if not why:
         return params
     t0 = time.perf_counter()
+    warm_mirrored = ctx.labels_mirrored
     warm_loss = stages_run[-1]["losses"][-1] if stages_run and stages_run[-1].get("losses") else float("inf")
     held = tuple(n for n in cfg.warm_start.freeze if n in previous)
     base_held = {**base, **{n: previous[n].clone() for n in held}}
@@ -296,6 +319,7 @@ def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, fl
     diagnostics["recovery"] = {"why": why, "warm_loss": float(warm_loss), "cold_loss": float(cold_loss),
                                "recovered": took}
     if not took:
+        set_labels(ctx, warm_mirrored)
         return params
     stages_run[:] = [s for s in stages_run if s["name"] == "init"] + cold_runs
     _add(flags, "recovered")
@@ -381,6 +405,12 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
             timings["stages"]["init"] = time.perf_counter() - t0
             stages_run.append({"name": "init", **{k: v for k, v in info.items() if k != "target"}})
         warm = init is not None and "warm_start" in timings
+        if warm and cfg.warm_start.mirror_ratio > 0 and ctx.keypoints_detected is not None:
+            # a warm frame takes the labels that agree with the previous fit (keypoint_labels.py)
+            with torch.no_grad():
+                previous_px = ctx.camera.project(model(**params).body25[0])
+            if previous_body_prefers_mirrored(previous_px, ctx.keypoints_detected, cfg.warm_start.mirror_ratio):
+                set_labels(ctx, True)
         stage_list = cfg.stage_list(warm)
         uses_zone = any(_weights_fz(st) for st in cfg.stages.values())
         provider = freezone_provider or (make_provider(cfg.freezone) if uses_zone else None)
@@ -423,6 +453,8 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
             if getattr(scene_prep, "sdf", None) is not None:
                 gap, sink = support_distances(result.vertices, scene_prep.sdf_np)
                 diagnostics["support"] = {"gap_m": round(gap, 4), "sink_m": round(sink, 4)}
+    if ctx.labels_mirrored:
+        _add(flags, "keypoints_mirrored")
     timings["total"] = time.perf_counter() - t_start
     result.timings = timings
     result.diagnostics = {"scan_clean": ctx.scan_report, **diagnostics}

@@ -4,7 +4,9 @@ section D: initialisation and hypotheses).
 Headings: the body upright (canonical +y -> world up) facing the camera horizontally, or lying
 on its back, turned about the vertical by a coarse sweep (one forward pass each, scored on the
 2D torso and face keypoints); the best of the sweep and that start turned 180 degrees (2D cannot
-tell a body from its mirror turned about the vertical). Placement: the root at the depth target
+tell a body from its mirror turned about the vertical); and the best of a second sweep fitted
+to the keypoints with left and right exchanged (``keypoint_labels.py``: detectors mirror back
+views). Placement: the root at the depth target
 (the TSV mean for ours, the scan mean for PROX-D / SMPLify-D, or, without a scan, a point on the
 ray through the 2D torso at a depth guessed from the shoulder width), or, from the Kabsch start,
 where the rigid fit of the torso joints to the torso keypoints lifted onto the depth puts it.
@@ -19,6 +21,7 @@ import torch
 
 from ..body.rotations import matrix_to_axis_angle
 from . import terms as T
+from .keypoint_labels import labels
 from .optimizer import run_stage
 
 SHOULDERS = (2, 5)
@@ -212,10 +215,12 @@ def kabsch_start(ctx, base: dict, icfg) -> tuple[np.ndarray, np.ndarray] | None:
 def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     """Initial parameters (dict of (1, n) tensors) and an info dict (target, starts, reports).
 
-    info['candidates']: the fitted starts (params), best torso + face loss first: every leg
-    template (``init.legs``) from the best heading of the sweep and, with the flip test, from
-    that heading turned 180 degrees, and from the rigid fit to the lifted torso keypoints
-    (``init.kabsch``). The fit races them on its first stage (``fitting.py``)."""
+    info['candidates']: the fitted starts [(label, params, mirrored)], best torso + face loss
+    first: every leg template (``init.legs``) from the best heading of the sweep and, with the
+    flip test, from that heading turned 180 degrees, from the rigid fit to the lifted torso
+    keypoints (``init.kabsch``) and, with ``init.mirror_labels``, from the best heading of the
+    sweep with the labels mirrored (``mirrored``: the start's keypoints are the detected ones
+    with left and right exchanged). The fit races them on its first stage (``fitting.py``)."""
     icfg, ocfg = ctx.cfg.init, ctx.cfg.optim
     up = np.asarray(icfg.world_up, np.float64)
     target = depth_target(ctx, frame, icfg.depth_target)
@@ -229,54 +234,71 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     a, b = SHOULDERS
     close = bool(kp[a, 2] > 0 and kp[b, 2] > 0
                  and np.linalg.norm(kp[a, :2] - kp[b, :2]) < icfg.flip_threshold_px)
-    # coarse sweep of postures x headings (one forward pass each), scored on torso + face
-    # keypoints, then L-BFGS on the torso from the best one
-    select = TORSO + FACE
-    step = icfg.yaw_sweep_deg
-    postures = list(icfg.postures)
-    start = (R0, 0.0)
-    if step > 0 or len(postures) > 1:
-        sweep = []
-        for posture in postures:
-            Rp = posture_rotation(R0, up, posture)
-            for y in (np.arange(0.0, 360.0, step) if step > 0 else [0.0]):
-                Ry = turn_about(Rp, up, np.deg2rad(y))
-                q = _init_params(ctx.model, Ry, target, base)
-                with torch.no_grad():
-                    sweep.append((float(_torso_loss(ctx, q, target, icfg, select)()), posture, float(y), Ry))
-        best_s = min(sweep, key=lambda t: t[0])
-        start = (best_s[3], best_s[2])
-        info["sweep_best"] = {"posture": best_s[1], "yaw_deg": best_s[2], "loss": best_s[0]}
-    R_start, yaw = start
-    # the flip test: the start turned 180 degrees about the vertical as well -- when the shoulders
-    # are close (as in the reference), or always with ``init.always_flip`` (2D cannot tell a body from its
-    # mirror turned about the vertical; the first stage, with every keypoint, decides)
-    flip = close or icfg.always_flip
-    headings = [(R_start, yaw, target, "sweep")]
-    if flip:
-        headings.append((turn_about(R_start, up, np.pi), yaw + 180.0, target, "sweep turned"))
-    if icfg.kabsch:
-        k = kabsch_start(ctx, base, icfg)
-        if k is not None:
-            headings.append((k[0], float("nan"), k[1], "kabsch"))
-            info["kabsch_root"] = k[1].tolist()
+    # the labels as the context holds them and, with ``init.mirror_labels`` and a scan, left and
+    # right exchanged (``keypoint_labels.py``): each gets its own sweep; the flip test and the Kabsch
+    # start only the labels as held (mirrored, they would repeat a start turned 180 degrees)
+    held = ctx.labels_mirrored
+    # only with depth: 2D alone cannot tell a body from its mirrored twin turned 180 degrees
+    mirror = icfg.mirror_labels and ctx.keypoints_detected is not None and ctx.scan_index is not None
+    label_sets = [held, not held] if mirror else [held]
+    headings = []
+    for mirrored in label_sets:
+        with labels(ctx, mirrored):
+            R_start, yaw, sweep_best = _best_heading(ctx, R0, up, target, base, icfg)
+        tag = ", mirrored labels" if mirrored else ""
+        if mirrored == held and sweep_best is not None:
+            info["sweep_best"] = sweep_best
+        headings.append((R_start, yaw, target, "sweep" + tag, mirrored))
+        if mirrored != held:
+            continue
+        # the flip test: the start turned 180 degrees about the vertical as well -- when the
+        # shoulders are close (as in the reference), or always with ``init.always_flip`` (2D
+        # cannot tell a body from its mirror turned about the vertical; the first stage decides)
+        if close or icfg.always_flip:
+            headings.append((turn_about(R_start, up, np.pi), yaw + 180.0, target, "sweep turned" + tag, mirrored))
+        if icfg.kabsch:
+            k = kabsch_start(ctx, base, icfg)
+            if k is not None:
+                headings.append((k[0], float("nan"), k[1], "kabsch" + tag, mirrored))
+                info["kabsch_root"] = k[1].tolist()
     tried, fitted = [], []
     seconds, evals = 0.0, 0
     for legs in icfg.legs:
         base_l = with_legs(ctx.model, base, legs)
-        for Rs, y, tgt, how in headings:
+        for Rs, y, tgt, how, mirrored in headings:
             q = _init_params(ctx.model, Rs, tgt, base_l)
-            q, _, rep_q = _fit_orient(ctx, q, tgt, icfg, ocfg)
-            with torch.no_grad():  # choose on torso + face: the face tells a side view's facing
-                loss_q = float(_torso_loss(ctx, q, tgt, icfg, select)())
+            with labels(ctx, mirrored):
+                q, _, rep_q = _fit_orient(ctx, q, tgt, icfg, ocfg)
+                with torch.no_grad():  # choose on torso + face: the face tells a side view's facing
+                    loss_q = float(_torso_loss(ctx, q, tgt, icfg, TORSO + FACE)())
             seconds += rep_q.seconds
             evals += rep_q.evaluations
             label = f"{how}, {legs} legs"
             tried.append({"start": label, "yaw_deg": float(y), "loss": loss_q})
-            fitted.append((loss_q, label, q))
+            fitted.append((loss_q, label, q, mirrored))
     fitted.sort(key=lambda t: t[0])
-    loss, chosen, p = fitted[0]
+    loss, chosen, p, _ = fitted[0]
     info.update(fitted=True, loss=loss, evaluations=evals, seconds=seconds, flip_tested=close, starts=tried,
                 chosen=chosen, flipped=bool("turned" in chosen))
-    info["candidates"] = [(label, q) for _, label, q in fitted]
+    info["candidates"] = [(label, q, mirrored) for _, label, q, mirrored in fitted]
     return p, info
+
+
+def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base: dict, icfg):
+    """(R (3, 3), yaw degrees, summary dict or None) of the best start of the coarse sweep of
+    postures x headings (one forward pass each, scored on the torso + face keypoints as
+    ``ctx`` labels them); ``R0`` (facing the camera, upright) without a sweep."""
+    step = icfg.yaw_sweep_deg
+    postures = list(icfg.postures)
+    if step <= 0 and len(postures) <= 1:
+        return R0, 0.0, None
+    sweep = []
+    for posture in postures:
+        Rp = posture_rotation(R0, up, posture)
+        for y in (np.arange(0.0, 360.0, step) if step > 0 else [0.0]):
+            Ry = turn_about(Rp, up, np.deg2rad(y))
+            q = _init_params(ctx.model, Ry, target, base)
+            with torch.no_grad():
+                sweep.append((float(_torso_loss(ctx, q, target, icfg, TORSO + FACE)()), posture, float(y), Ry))
+    best = min(sweep, key=lambda t: t[0])
+    return best[3], best[2], {"posture": best[1], "yaw_deg": best[2], "loss": best[0]}

@@ -14,12 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..body.base import BODY25_NAMES
+from ..body.base import BODY25_MIRROR
 from ..data.types import COLOR_SIZE
 from ..geometry.raycast import RayCaster
-
-_SWAP = [BODY25_NAMES.index(n.replace("left_", "TMP").replace("right_", "left_").replace("TMP", "right_"))
-         for n in BODY25_NAMES]
 
 
 def project(points_world: np.ndarray, cam2world: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -52,7 +49,7 @@ def openpose_keypoints(body25_world: np.ndarray, scene_caster: RayCaster, cam2wo
     kp[drop] = 0.0
     p_swap = (0.25 if back_view else 0.03) * min(noise, 1.5)
     if rng.random() < p_swap:
-        kp = kp[_SWAP]
+        kp = kp[BODY25_MIRROR]
     return kp, occluded
 
 

@@ -1,0 +1,141 @@
+"""Mirrored keypoint labels (``core/fit/keypoint_labels.py``): the table, the warm frame's choice,
+and a back view whose detector exchanged left and right, fitted with and without the mirrored
+starts (known answer: the true heading)."""
+import numpy as np
+import pytest
+import torch
+
+from core.body.base import BODY25_MIRROR, BODY25_NAMES
+from core.fit.keypoint_labels import mean_error_px, mirror_keypoints, previous_body_prefers_mirrored
+
+
+def test_the_mirror_table_exchanges_left_and_right_and_keeps_the_midline():
+    for i, name in enumerate(BODY25_NAMES):
+        other = BODY25_NAMES[BODY25_MIRROR[i]]
+        if name.startswith("left_"):
+            assert other == "right_" + name[5:]
+        elif name.startswith("right_"):
+            assert other == "left_" + name[6:]
+        else:
+            assert other == name
+    kp = torch.rand(25, 3)
+    assert torch.equal(mirror_keypoints(mirror_keypoints(kp)), kp)
+
+
+def _front_view_px() -> torch.Tensor:
+    """(25, 2) pixels of a schematic body facing the camera: its left side on the image's right."""
+    parts = sorted({n.removeprefix("left_").removeprefix("right_") for n in BODY25_NAMES})
+    px = torch.zeros(25, 2)
+    for i, name in enumerate(BODY25_NAMES):
+        side = 60.0 if name.startswith("left_") else -60.0 if name.startswith("right_") else 0.0
+        part = name.removeprefix("left_").removeprefix("right_")
+        px[i] = torch.tensor([500.0 + side, 100.0 + 30.0 * parts.index(part)])  # a pair at one height
+    return px
+
+
+def test_a_warm_frame_mirrors_the_labels_only_when_the_previous_body_says_so():
+    prev = _front_view_px()
+    conf = torch.full((25, 1), 0.9)
+    as_seen = torch.cat([prev + 3.0, conf], 1)
+    assert not previous_body_prefers_mirrored(prev, as_seen, 0.6)
+    assert previous_body_prefers_mirrored(prev, mirror_keypoints(as_seen), 0.6)
+    # a side view: left and right overlap in 2D, so neither labelling is clearly better
+    side = prev.clone()
+    side[:, 0] = 500.0
+    assert not previous_body_prefers_mirrored(side, mirror_keypoints(torch.cat([side + 3.0, conf], 1)), 0.6)
+    # too few confident keypoints: no evidence, no change
+    few = as_seen.clone()
+    few[2:, 2] = 0.0
+    assert mean_error_px(prev, few) == float("inf")
+    assert not previous_body_prefers_mirrored(prev, mirror_keypoints(few), 0.6)
+
+
+def test_the_best_mirrored_start_is_fitted_in_full_beside_the_detected_ones():
+    from core.fit.fitting import _kept_starts
+
+    def start(loss, mirrored):
+        return (loss, f"{loss}", {}, mirrored, None, None, [])
+
+    raced = [start(1.0, True), start(2.0, True), start(3.0, False), start(4.0, False), start(5.0, False)]
+    assert [r[0] for r in _kept_starts(raced, 2)] == [3.0, 4.0, 1.0]
+    detected = [start(1.0, False), start(2.0, False), start(3.0, False)]
+    assert [r[0] for r in _kept_starts(detected, 2)] == [1.0, 2.0]          # no mirrored start: as before
+    assert [r[0] for r in _kept_starts([start(1.0, True), start(2.0, True)], 2)] == [1.0, 2.0]
+
+
+@pytest.mark.slow
+def test_a_back_view_with_mirrored_detections_is_fitted_facing_away(anny_model, tmp_path):
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    from core.body.rotations import axis_angle_to_matrix
+    from core.fit.config import load_config
+    from core.fit.fitting import fit_frame
+    from core.fit.scene_prep import prepare_scene
+    from core.synth import tiny_scenes as S
+
+    m = anny_model
+    cam = S.default_camera()
+    scene = S.simple_scene(table=False)
+    prep = prepare_scene(scene, camera=cam, sdf_dim=40, cache_dir=tmp_path, use_cache=False)
+    facing_away = (Rotation.from_rotvec([0.0, 0.0, np.pi]) * Rotation.from_rotvec(S.FACING_CAMERA)).as_rotvec()
+    bp = torch.zeros(1, 3 * m.num_body_joints)
+    names = m.body_joint_names
+    for j, v in (("left_shoulder", [0.0, 0.0, -0.6]), ("right_elbow", [0.0, -0.9, 0.0]), ("left_knee", [0.4, 0, 0])):
+        bp[0, 3 * names.index(j):3 * names.index(j) + 3] = torch.tensor(v)
+    truth = S.standing_params(m, body_pose=bp, orient=tuple(facing_away))
+    frame, gt = S.render_frame(m, truth, scene, cam, stride=6)
+    # the detector exchanged left and right, as detectors do on back views
+    frame = dataclasses.replace(frame, keypoints=frame.keypoints[BODY25_MIRROR])
+    true_fwd = axis_angle_to_matrix(truth["global_orient"])[0, :, 2]
+    fast = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.yaw_sweep_deg=90.0"]
+
+    def forward(res):
+        return axis_angle_to_matrix(torch.as_tensor(res.params["global_orient"]))[0, :, 2]
+
+    res = fit_frame(frame, prep, m, load_config("ours", fast))
+    assert res.status == "ok"
+    assert "keypoints_mirrored" in res.flags and "mirrored labels" in res.diagnostics["hypotheses"]["chosen"]
+    assert float(forward(res) @ true_fwd) > 0.7   # faces away from the camera, as the truth does
+    # without the mirrored starts the fit believes the labels and turns the body to the camera
+    trusting = fit_frame(frame, prep, m, load_config("ours", fast + ["init.mirror_labels=false"]))
+    assert "keypoints_mirrored" not in trusting.flags
+    assert float(forward(trusting) @ true_fwd) < 0.0
+
+
+@pytest.mark.slow
+def test_a_warm_frame_takes_the_labels_of_the_previous_fit(anny_model, tmp_path):
+    """A front view fitted cold, then the next frame with the detector's left and right
+    exchanged, warm-started from it: the frame is fitted to the keypoints mirrored back, and
+    lands where the first one did; with ``warm_start.mirror_ratio = 0`` it believes them."""
+    import dataclasses
+
+    from core.fit.config import load_config
+    from core.fit.fitting import fit_frame
+    from core.fit.scene_prep import prepare_scene
+    from core.metrics import v2v
+    from core.synth import tiny_scenes as S
+
+    m = anny_model
+    cam = S.default_camera()
+    scene = S.simple_scene(table=False)
+    prep = prepare_scene(scene, camera=cam, sdf_dim=40, cache_dir=tmp_path, use_cache=False)
+    bp = torch.zeros(1, 3 * m.num_body_joints)
+    names = m.body_joint_names
+    for j, v in (("left_shoulder", [0.0, 0.0, -0.6]), ("right_elbow", [0.0, -0.9, 0.0])):
+        bp[0, 3 * names.index(j):3 * names.index(j) + 3] = torch.tensor(v)
+    frame, gt = S.render_frame(m, S.standing_params(m, body_pose=bp), scene, cam, stride=6)
+    fast = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.yaw_sweep_deg=90.0",
+            "init.always_flip=false", "init.mirror_labels=false", 'warm_start.stages=["contact"]']
+    cfg = load_config("ours", fast)
+    first = fit_frame(frame, prep, m, cfg)
+    assert "keypoints_mirrored" not in first.flags
+    mirrored = dataclasses.replace(frame, index=frame.index + 1, keypoints=frame.keypoints[BODY25_MIRROR])
+    nxt = fit_frame(mirrored, prep, m, cfg, init=first.torch_params())
+    assert nxt.timings.get("warm_start") and "keypoints_mirrored" in nxt.flags
+    assert v2v(nxt.vertices, gt["vertices_world"]) < v2v(first.vertices, gt["vertices_world"]) + 10.0
+    believing = fit_frame(mirrored, prep, m, load_config("ours", fast + ["warm_start.mirror_ratio=0"]),
+                          init=first.torch_params())
+    assert "keypoints_mirrored" not in believing.flags
+    assert v2v(believing.vertices, gt["vertices_world"]) > v2v(nxt.vertices, gt["vertices_world"]) + 20.0
