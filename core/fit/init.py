@@ -4,9 +4,9 @@ section D: initialisation and hypotheses).
 Headings: the body upright (canonical +y -> world up) facing the camera horizontally, or lying
 on its back, turned about the vertical by a coarse sweep (one forward pass each, scored on the
 2D torso and face keypoints); the best of the sweep and that start turned 180 degrees (2D cannot
-tell a body from its mirror turned about the vertical); and the best of a second sweep fitted
-to the keypoints with left and right exchanged (``keypoint_labels.py``: detectors mirror back
-views). Placement: the root at the depth target
+tell a body from its mirror turned about the vertical); and, when the frame has a scan, the
+best of a second sweep fitted to the keypoints with left and right exchanged
+(``keypoint_labels.py``: detectors mirror back views). Placement: the root at the depth target
 (the TSV mean for ours, the scan mean for PROX-D / SMPLify-D, or, without a scan, a point on the
 ray through the 2D torso at a depth guessed from the shoulder width), or, from the Kabsch start,
 where the rigid fit of the torso joints to the torso keypoints lifted onto the depth puts it.
@@ -218,8 +218,8 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     info['candidates']: the fitted starts [(label, params, mirrored)], best torso + face loss
     first: every leg template (``init.legs``) from the best heading of the sweep and, with the
     flip test, from that heading turned 180 degrees, from the rigid fit to the lifted torso
-    keypoints (``init.kabsch``) and, with ``init.mirror_labels``, from the best heading of the
-    sweep with the labels mirrored (``mirrored``: the start's keypoints are the detected ones
+    keypoints (``init.kabsch``) and, with ``init.mirror_labels`` and a scan, from the best
+    heading of the sweep with the labels mirrored (``mirrored``: the start's keypoints are the detected ones
     with left and right exchanged). The fit races them on its first stage (``fitting.py``)."""
     icfg, ocfg = ctx.cfg.init, ctx.cfg.optim
     up = np.asarray(icfg.world_up, np.float64)
@@ -235,10 +235,10 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     close = bool(kp[a, 2] > 0 and kp[b, 2] > 0
                  and np.linalg.norm(kp[a, :2] - kp[b, :2]) < icfg.flip_threshold_px)
     # the labels as the context holds them and, with ``init.mirror_labels`` and a scan, left and
-    # right exchanged (``keypoint_labels.py``): each gets its own sweep; the flip test and the Kabsch
+    # right exchanged (``keypoint_labels.py``; without depth nothing tells a body from its
+    # mirrored twin turned 180 degrees): each gets its own sweep; the flip test and the Kabsch
     # start only the labels as held (mirrored, they would repeat a start turned 180 degrees)
     held = ctx.labels_mirrored
-    # only with depth: 2D alone cannot tell a body from its mirrored twin turned 180 degrees
     mirror = icfg.mirror_labels and ctx.keypoints_detected is not None and ctx.scan_index is not None
     label_sets = [held, not held] if mirror else [held]
     headings = []
