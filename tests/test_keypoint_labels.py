@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from core.body.base import BODY25_MIRROR, BODY25_NAMES
-from core.fit.keypoint_labels import mean_error_px, mirror_keypoints, previous_body_prefers_mirrored
+from core.fit.keypoint_labels import keypoint_error_px, mirror_keypoints, previous_body_prefers_mirrored
 
 
 def test_the_mirror_table_exchanges_left_and_right_and_keeps_the_midline():
@@ -46,7 +46,7 @@ def test_a_warm_frame_mirrors_the_labels_only_when_the_previous_body_says_so():
     # too few confident keypoints: no evidence, no change
     few = as_seen.clone()
     few[2:, 2] = 0.0
-    assert mean_error_px(prev, few) == float("inf")
+    assert keypoint_error_px(prev, few) == float("inf")
     assert not previous_body_prefers_mirrored(prev, mirror_keypoints(few), 0.6)
 
 
@@ -63,8 +63,34 @@ def test_the_best_mirrored_start_is_fitted_in_full_beside_the_detected_ones():
     assert [r[0] for r in _kept_starts([start(1.0, True), start(2.0, True)], 2)] == [1.0, 2.0]
 
 
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    """(camera, scene, prepared scene) of the tiny room without a table."""
+    from core.fit.scene_prep import prepare_scene
+    from core.synth import tiny_scenes as S
+
+    cam, scene = S.default_camera(), S.simple_scene(table=False)
+    prep = prepare_scene(scene, camera=cam, sdf_dim=40, cache_dir=tmp_path_factory.mktemp("sdf"), use_cache=False)
+    return cam, scene, prep
+
+
+def _render(model, room, joints, orient=None):
+    """(Frame, ground truth) of a standing body with the ``joints`` {name: axis-angle} bent."""
+    from core.synth import tiny_scenes as S
+
+    cam, scene, _ = room
+    bp = torch.zeros(1, 3 * model.num_body_joints)
+    names = model.body_joint_names
+    for j, v in joints.items():
+        bp[0, 3 * names.index(j):3 * names.index(j) + 3] = torch.tensor(v)
+    kw = {} if orient is None else {"orient": orient}
+    params = S.standing_params(model, body_pose=bp, **kw)
+    frame, gt = S.render_frame(model, params, scene, cam, stride=6)
+    return frame, {**gt, "params": params}
+
+
 @pytest.mark.slow
-def test_a_back_view_with_mirrored_detections_is_fitted_facing_away(anny_model, tmp_path):
+def test_a_back_view_with_mirrored_detections_is_fitted_facing_away(anny_model, room):
     import dataclasses
 
     from scipy.spatial.transform import Rotation
@@ -72,23 +98,15 @@ def test_a_back_view_with_mirrored_detections_is_fitted_facing_away(anny_model, 
     from core.body.rotations import axis_angle_to_matrix
     from core.fit.config import load_config
     from core.fit.fitting import fit_frame
-    from core.fit.scene_prep import prepare_scene
     from core.synth import tiny_scenes as S
 
-    m = anny_model
-    cam = S.default_camera()
-    scene = S.simple_scene(table=False)
-    prep = prepare_scene(scene, camera=cam, sdf_dim=40, cache_dir=tmp_path, use_cache=False)
+    m, prep = anny_model, room[2]
     facing_away = (Rotation.from_rotvec([0.0, 0.0, np.pi]) * Rotation.from_rotvec(S.FACING_CAMERA)).as_rotvec()
-    bp = torch.zeros(1, 3 * m.num_body_joints)
-    names = m.body_joint_names
-    for j, v in (("left_shoulder", [0.0, 0.0, -0.6]), ("right_elbow", [0.0, -0.9, 0.0]), ("left_knee", [0.4, 0, 0])):
-        bp[0, 3 * names.index(j):3 * names.index(j) + 3] = torch.tensor(v)
-    truth = S.standing_params(m, body_pose=bp, orient=tuple(facing_away))
-    frame, gt = S.render_frame(m, truth, scene, cam, stride=6)
+    frame, gt = _render(m, room, {"left_shoulder": [0.0, 0.0, -0.6], "right_elbow": [0.0, -0.9, 0.0],
+                                  "left_knee": [0.4, 0, 0]}, orient=tuple(facing_away))
     # the detector exchanged left and right, as detectors do on back views
     frame = dataclasses.replace(frame, keypoints=frame.keypoints[BODY25_MIRROR])
-    true_fwd = axis_angle_to_matrix(truth["global_orient"])[0, :, 2]
+    true_fwd = axis_angle_to_matrix(gt["params"]["global_orient"])[0, :, 2]
     fast = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.yaw_sweep_deg=90.0"]
 
     def forward(res):
@@ -105,7 +123,7 @@ def test_a_back_view_with_mirrored_detections_is_fitted_facing_away(anny_model, 
 
 
 @pytest.mark.slow
-def test_a_warm_frame_takes_the_labels_of_the_previous_fit(anny_model, tmp_path):
+def test_a_warm_frame_takes_the_labels_of_the_previous_fit(anny_model, room):
     """A front view fitted cold, then the next frame with the detector's left and right
     exchanged, warm-started from it: the frame is fitted to the keypoints mirrored back, and
     lands where the first one did; with ``warm_start.mirror_ratio = 0`` it believes them."""
@@ -113,19 +131,10 @@ def test_a_warm_frame_takes_the_labels_of_the_previous_fit(anny_model, tmp_path)
 
     from core.fit.config import load_config
     from core.fit.fitting import fit_frame
-    from core.fit.scene_prep import prepare_scene
     from core.metrics import v2v
-    from core.synth import tiny_scenes as S
 
-    m = anny_model
-    cam = S.default_camera()
-    scene = S.simple_scene(table=False)
-    prep = prepare_scene(scene, camera=cam, sdf_dim=40, cache_dir=tmp_path, use_cache=False)
-    bp = torch.zeros(1, 3 * m.num_body_joints)
-    names = m.body_joint_names
-    for j, v in (("left_shoulder", [0.0, 0.0, -0.6]), ("right_elbow", [0.0, -0.9, 0.0])):
-        bp[0, 3 * names.index(j):3 * names.index(j) + 3] = torch.tensor(v)
-    frame, gt = S.render_frame(m, S.standing_params(m, body_pose=bp), scene, cam, stride=6)
+    m, prep = anny_model, room[2]
+    frame, gt = _render(m, room, {"left_shoulder": [0.0, 0.0, -0.6], "right_elbow": [0.0, -0.9, 0.0]})
     fast = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.yaw_sweep_deg=90.0",
             "init.always_flip=false", "init.mirror_labels=false", 'warm_start.stages=["contact"]']
     cfg = load_config("ours", fast)

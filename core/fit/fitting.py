@@ -31,7 +31,7 @@ from ..threads import torch_threads
 from . import init as fit_init
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
-from .keypoint_labels import labels, previous_body_prefers_mirrored, set_labels
+from .keypoint_labels import keypoint_error_px, labels, previous_body_prefers_mirrored, set_labels
 from .optimizer import run_stage
 from .plausibility import check_body, check_support, support_distances
 from .zone_schedule import PendingZone, ZoneSchedule
@@ -276,12 +276,9 @@ def _went_wrong(ctx, model, params, previous, rcfg) -> list[str]:
     with torch.no_grad():
         out = model(**params)
         if ctx.keypoints is not None:
-            kp = ctx.keypoints
-            ok = kp[:, 2] >= 0.3
-            if int(ok.sum()) >= 3:
-                err = (ctx.camera.project(out.body25[0])[ok] - kp[ok, :2]).norm(dim=-1).median()
-                if float(err) > rcfg.max_keypoint_px:
-                    why.append(f"keypoints {float(err):.0f} px off")
+            err = keypoint_error_px(ctx.camera.project(out.body25[0]), ctx.keypoints, reduce=torch.median)
+            if np.isfinite(err) and err > rcfg.max_keypoint_px:
+                why.append(f"keypoints {err:.0f} px off")
         prev = model(**previous)
         jump = (out.joints[0] - prev.joints[0]).norm(dim=-1).mean()
         if float(jump) > rcfg.max_jump:

@@ -44,19 +44,21 @@ def labels(ctx, mirrored: bool):
         set_labels(ctx, before)
 
 
-def mean_error_px(pred_px: torch.Tensor, keypoints: torch.Tensor, min_conf: float = 0.3) -> float:
-    """Mean pixel distance between a body's projected BODY_25 joints ``pred_px`` (25, 2) and the
-    ``keypoints`` at least ``min_conf`` confident; inf when fewer than three are."""
+def keypoint_error_px(pred_px: torch.Tensor, keypoints: torch.Tensor, min_conf: float = 0.3,
+                      reduce=torch.mean) -> float:
+    """``reduce`` (mean, or median) of the pixel distances between a body's projected BODY_25
+    joints ``pred_px`` (25, 2) and the ``keypoints`` at least ``min_conf`` confident; inf when
+    fewer than three are."""
     ok = keypoints[:, 2] >= min_conf
     if int(ok.sum()) < 3:
         return float("inf")
-    return float((pred_px[ok] - keypoints[ok, :2]).norm(dim=-1).mean())
+    return float(reduce((pred_px[ok] - keypoints[ok, :2]).norm(dim=-1)))
 
 
 def previous_body_prefers_mirrored(pred_px: torch.Tensor, detected: torch.Tensor, ratio: float) -> bool:
     """Whether the previous fit's body, projected (``pred_px`` (25, 2)), matches the ``detected``
     keypoints mirrored clearly better than as detected: their mean error is below ``ratio`` times
     the detected labels' (a side view, whose left and right overlap in 2D, keeps the labels)."""
-    as_detected = mean_error_px(pred_px, detected)
-    mirrored = mean_error_px(pred_px, mirror_keypoints(detected))
+    as_detected = keypoint_error_px(pred_px, detected)
+    mirrored = keypoint_error_px(pred_px, mirror_keypoints(detected))
     return bool(mirrored < ratio * as_detected)
