@@ -193,6 +193,9 @@ class InitConfig:
     world_up: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
     legs: list[str] = field(default_factory=lambda: ["straight", "seated"],
                             metadata=_range(choices=("straight", "seated")))  # leg templates of the starts
+    # without a confident hip (init.torso_fixes_orientation) the 2D torso leaves the tilt free:
+    # a start keeps its orientation (only its translation is fitted), and every posture starts
+    orient_needs_hip: bool = True
     kabsch: bool = True              # also start from the rigid fit to the torso keypoints lifted onto the depth
     mirror_labels: bool = True       # also race starts fitted to the keypoints with left and right exchanged
     # a body fitted to the mirrored labels wins only with a final energy below this fraction of

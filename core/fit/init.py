@@ -132,11 +132,24 @@ def _torso_loss(ctx, p, target, icfg, joints=TORSO):
     return loss_fn
 
 
-def _fit_orient(ctx, p, target, icfg, ocfg):
-    """Fit global_orient + transl to the 2D torso + depth prior; returns (params, loss, report)."""
-    loss_fn = _torso_loss(ctx, p, target, icfg)
+def torso_fixes_orientation(keypoints) -> bool:
+    """Whether the 2D torso of ``keypoints`` ((25, 3) tensor, confidence 0: missing) fixes a
+    body's orientation: both shoulders and a hip. Two shoulders alone (a person behind a desk,
+    a table or the back of a sofa) leave the tilt about the shoulder line free."""
+    conf = keypoints[:, 2].detach().cpu().numpy()
+    return bool(all(conf[i] > 0 for i in SHOULDERS) and any(conf[i] > 0 for i in HIPS))
 
-    rep = run_stage([p["global_orient"], p["transl"]], loss_fn, max_outer=1,
+
+def _fit_orient(ctx, p, target, icfg, ocfg):
+    """Fit global_orient + transl to the 2D torso + depth prior; returns (params, loss, report).
+    With a torso that does not fix the orientation (``torso_fixes_orientation``) and
+    ``init.orient_needs_hip`` only transl is fitted: the start keeps its posture and heading
+    (``initialise`` then starts from every posture)."""
+    loss_fn = _torso_loss(ctx, p, target, icfg)
+    free = [p["transl"]]
+    if not icfg.orient_needs_hip or torso_fixes_orientation(ctx.keypoints):
+        free.insert(0, p["global_orient"])
+    rep = run_stage(free, loss_fn, max_outer=1,
                     max_iter=icfg.max_iter, history=ocfg.history, lr=ocfg.lr, rel_tol=ocfg.rel_tol,
                     divergence_factor=ocfg.divergence_factor)
     for t in (p["global_orient"], p["transl"]):
@@ -256,6 +269,17 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
         # cannot tell a body from its mirror turned about the vertical; the first stage decides)
         if close or icfg.always_flip:
             headings.append((turn_about(R_start, up, np.pi), yaw + 180.0, target, "sweep turned" + tag, mirrored))
+        # a torso without hips fits a body lying on its back as well as an upright one: the best
+        # heading of every other posture starts too, and the race (with the depth) decides
+        if icfg.orient_needs_hip and sweep_best is not None and not torso_fixes_orientation(ctx.keypoints):
+            for posture in icfg.postures:
+                if posture == sweep_best["posture"]:
+                    continue
+                with labels(ctx, mirrored):
+                    R_p, yaw_p, _ = _best_heading(ctx, R0, up, target, base, icfg, [posture])
+                headings.append((R_p, yaw_p, target, f"sweep {posture}" + tag, mirrored))
+                headings.append((turn_about(R_p, up, np.pi), yaw_p + 180.0, target, f"sweep {posture} turned" + tag,
+                                 mirrored))
         if icfg.kabsch:
             k = kabsch_start(ctx, base, icfg)
             if k is not None:
@@ -284,12 +308,12 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     return p, info
 
 
-def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base: dict, icfg):
+def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base: dict, icfg, postures=None):
     """(R (3, 3), yaw degrees, summary dict or None) of the best start of the coarse sweep of
-    postures x headings (one forward pass each, scored on the torso + face keypoints as
-    ``ctx`` labels them); ``R0`` (facing the camera, upright) without a sweep."""
+    postures (default ``init.postures``) x headings (one forward pass each, scored on the torso
+    + face keypoints as ``ctx`` labels them); ``R0`` (facing the camera, upright) without a sweep."""
     step = icfg.yaw_sweep_deg
-    postures = list(icfg.postures)
+    postures = list(icfg.postures if postures is None else postures)
     if step <= 0 and len(postures) <= 1:
         return R0, 0.0, None
     sweep = []

@@ -1,0 +1,97 @@
+"""The starts of a person seen without hips (behind a desk, a table, the back of a sofa): the 2D
+torso does not fix the orientation, so it is not fitted, and every posture starts
+(``core/fit/init.py``: ``torso_fixes_orientation``)."""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from core.body.rotations import axis_angle_to_matrix
+from core.fit import init as fit_init
+from core.fit.config import load_config
+from core.fit.energy import make_context
+from core.synth import tiny_scenes as S
+
+HIDDEN = (8, 9, 10, 11, 12, 13, 14, 19, 20, 21, 22, 23, 24)   # BODY_25 from the mid hip down
+
+
+def _keypoints(conf_of: dict) -> torch.Tensor:
+    kp = torch.zeros(25, 3)
+    kp[:, :2] = 100.0
+    kp[:, 2] = 0.8
+    for j, c in conf_of.items():
+        kp[j, 2] = c
+    return kp
+
+
+def test_the_torso_fixes_the_orientation_only_with_both_shoulders_and_a_hip():
+    assert fit_init.torso_fixes_orientation(_keypoints({}))
+    assert fit_init.torso_fixes_orientation(_keypoints({9: 0.0}))            # one hip is enough
+    assert not fit_init.torso_fixes_orientation(_keypoints({9: 0.0, 12: 0.0}))
+    assert not fit_init.torso_fixes_orientation(_keypoints({2: 0.0}))        # one shoulder is not
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    from core.fit.scene_prep import prepare_scene
+
+    cam, scene = S.default_camera(), S.simple_scene(table=False)
+    prep = prepare_scene(scene, camera=cam, sdf_dim=40, cache_dir=tmp_path_factory.mktemp("sdf"), use_cache=False)
+    return cam, scene, prep
+
+
+def _context(model, room, orient=S.FACING_CAMERA, overrides=()):
+    """(frame context, config) of a body standing (or, turned by ``orient``, lying) in the room,
+    its keypoints from the mid hip down missing, as behind a desk."""
+    cam, scene, prep = room
+    frame, _ = S.render_frame(model, S.standing_params(model, orient=orient), scene, cam, stride=6)
+    kp = frame.keypoints.copy()
+    kp[list(HIDDEN), 2] = 0.0
+    frame = dataclasses.replace(frame, keypoints=kp)
+    cfg = load_config("ours", ["init.max_iter=15", "init.yaw_sweep_deg=90.0", *overrides])
+    ctx = make_context(frame, prep, model, cfg, [], np.random.default_rng(0))
+    return ctx, frame, cfg
+
+
+def _up(params: dict, up) -> float:
+    """The cosine between a start's body up (canonical +y) and the world's up."""
+    R = axis_angle_to_matrix(params["global_orient"])[0].numpy()
+    return float(R[:, 1] @ np.asarray(up))
+
+
+@pytest.mark.slow
+def test_a_person_seen_without_hips_starts_in_every_posture(anny_model, room):
+    ctx, frame, cfg = _context(anny_model, room)
+    up = cfg.init.world_up
+    _, info = fit_init.initialise(ctx, frame, anny_model.zero_params(1))
+    ups = {label: _up(q, up) for label, q, _ in info["candidates"]}
+    # the 2D sweep prefers a body lying on its back; the upright posture starts as well, kept
+    # upright (the orientation is not fitted to two shoulders)
+    assert any(abs(u) < 0.3 for u in ups.values()) and any(u > 0.95 for u in ups.values()), ups
+    assert all(abs(u) < 0.3 or u > 0.95 for u in ups.values()), ups
+    # as before: one posture only, the sweep's
+    ctx, frame, cfg = _context(anny_model, room, overrides=["init.orient_needs_hip=false"])
+    _, info = fit_init.initialise(ctx, frame, anny_model.zero_params(1))
+    assert all(abs(_up(q, up)) < 0.3 for _, q, _ in info["candidates"])
+
+
+@pytest.mark.slow
+def test_a_person_seen_without_hips_is_fitted_from_an_upright_start(anny_model, room):
+    from core.fit.fitting import fit_frame
+
+    fast = ["optim.max_iter=8", "optim.max_outer=2"]
+
+    def body_up(overrides):
+        ctx, frame, cfg = _context(anny_model, room, overrides=fast + overrides)
+        res = fit_frame(frame, room[2], anny_model, cfg)
+        assert res.status == "ok"
+        return _up({k: torch.as_tensor(v) for k, v in res.params.items()}, cfg.init.world_up), res
+
+    up, res = body_up([])
+    # the truth stands upright (1.0); the race with the depth prefers the upright start
+    assert res.diagnostics["hypotheses"]["chosen"].startswith("sweep upright")
+    assert up > 0.5, up
+    # from the sweep's lying posture alone the body ends upside down or on its side
+    up_before, _ = body_up(["init.orient_needs_hip=false"])
+    assert up_before < 0.5, up_before
