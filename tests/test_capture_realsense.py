@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-rs = pytest.importorskip("pyrealsense2", reason="the RealSense SDK's module needs the system's libusb-1.0")
+rs = pytest.importorskip("pyrealsense2", reason="the RealSense SDK's module needs the system's libusb-1.0",
+                         exc_type=ImportError)  # present but unloadable (no libusb) skips too
 
 from core.capture.importer import import_capture  # noqa: E402
 from core.capture.realsense import forward_from_inverse, realsense_to_plain  # noqa: E402
