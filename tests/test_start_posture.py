@@ -41,11 +41,11 @@ def room(tmp_path_factory):
     return cam, scene, prep
 
 
-def _context(model, room, orient=S.FACING_CAMERA, overrides=()):
-    """(frame context, config) of a body standing (or, turned by ``orient``, lying) in the room,
-    its keypoints from the mid hip down missing, as behind a desk."""
+def _context(model, room, overrides=()):
+    """(frame context, frame, config) of a body standing in the room, facing the camera, its
+    keypoints from the mid hip down missing, as behind a desk."""
     cam, scene, prep = room
-    frame, _ = S.render_frame(model, S.standing_params(model, orient=orient), scene, cam, stride=6)
+    frame, _ = S.render_frame(model, S.standing_params(model), scene, cam, stride=6)
     kp = frame.keypoints.copy()
     kp[list(HIDDEN), 2] = 0.0
     frame = dataclasses.replace(frame, keypoints=kp)
