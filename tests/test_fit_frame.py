@@ -208,7 +208,10 @@ def test_a_warm_frame_that_went_wrong_is_recovered_from_a_fresh_start(setup):
     from core.fit.init import turn_about
 
     m, scene, cam, prep, frame, gt = setup
-    cfg = load_config("smplify-d", FAST + ['init.legs=["straight"]', "init.keep=1"])
+    # without the support check: after these few iterations the fresh fit's body can end right
+    # at its 5 cm floating limit, and which side of it depends on the CPU's rounding (then a
+    # plausible worse hypothesis wins, and loses to the warm fit); support has tests of its own
+    cfg = load_config("smplify-d", FAST + ['init.legs=["straight"]', "init.keep=1", "plausibility.max_float=0.0"])
     good = fit_frame(frame, prep, m, cfg)
     bad = good.torch_params()
     R = axis_angle_to_matrix(bad["global_orient"])[0].numpy().astype(np.float64)
