@@ -270,7 +270,7 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
         if close or icfg.always_flip:
             headings.append((turn_about(R_start, up, np.pi), yaw + 180.0, target, "sweep turned" + tag, mirrored))
         # a torso without hips fits a body lying on its back as well as an upright one: the best
-        # heading of every other posture starts too, and the race (with the depth) decides
+        # heading of every other posture starts too, and the race decides (with the depth, given a scan)
         if icfg.orient_needs_hip and sweep_best is not None and not torso_fixes_orientation(ctx.keypoints):
             for posture in icfg.postures:
                 if posture == sweep_best["posture"]:
