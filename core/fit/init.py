@@ -140,15 +140,12 @@ def torso_fixes_orientation(keypoints) -> bool:
     return bool(all(conf[i] > 0 for i in SHOULDERS) and any(conf[i] > 0 for i in HIPS))
 
 
-def _fit_orient(ctx, p, target, icfg, ocfg):
+def _fit_orient(ctx, p, target, icfg, ocfg, fit_rotation: bool = True):
     """Fit global_orient + transl to the 2D torso + depth prior; returns (params, loss, report).
-    With a torso that does not fix the orientation (``torso_fixes_orientation``) and
-    ``init.orient_needs_hip`` only transl is fitted: the start keeps its posture and heading
-    (``initialise`` then starts from every posture)."""
+    fit_rotation False (a torso without a hip, ``initialise``): only transl is fitted, the start
+    keeps its posture and heading."""
     loss_fn = _torso_loss(ctx, p, target, icfg)
-    free = [p["transl"]]
-    if not icfg.orient_needs_hip or torso_fixes_orientation(ctx.keypoints):
-        free.insert(0, p["global_orient"])
+    free = [p["global_orient"], p["transl"]] if fit_rotation else [p["transl"]]
     rep = run_stage(free, loss_fn, max_outer=1,
                     max_iter=icfg.max_iter, history=ocfg.history, lr=ocfg.lr, rel_tol=ocfg.rel_tol,
                     divergence_factor=ocfg.divergence_factor)
@@ -254,10 +251,12 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     held = ctx.labels_mirrored
     mirror = icfg.mirror_labels and ctx.keypoints_detected is not None and ctx.scan_index is not None
     label_sets = [held, not held] if mirror else [held]
+    # a torso without a hip leaves the tilt free: the starts' orientations are not fitted to it
+    fit_rotation = not icfg.orient_needs_hip or torso_fixes_orientation(ctx.keypoints)
     headings = []
     for mirrored in label_sets:
         with labels(ctx, mirrored):
-            R_start, yaw, sweep_best = _best_heading(ctx, R0, up, target, base, icfg)
+            R_start, yaw, sweep_best, per_posture = _best_heading(ctx, R0, up, target, base, icfg)
         tag = ", mirrored labels" if mirrored else ""
         if mirrored == held and sweep_best is not None:
             info["sweep_best"] = sweep_best
@@ -271,12 +270,10 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
             headings.append((turn_about(R_start, up, np.pi), yaw + 180.0, target, "sweep turned" + tag, mirrored))
         # a torso without hips fits a body lying on its back as well as an upright one: the best
         # heading of every other posture starts too, and the race decides (with the depth, given a scan)
-        if icfg.orient_needs_hip and sweep_best is not None and not torso_fixes_orientation(ctx.keypoints):
-            for posture in icfg.postures:
+        if not fit_rotation and sweep_best is not None:
+            for posture, (R_p, yaw_p) in per_posture.items():
                 if posture == sweep_best["posture"]:
                     continue
-                with labels(ctx, mirrored):
-                    R_p, yaw_p, _ = _best_heading(ctx, R0, up, target, base, icfg, [posture])
                 headings.append((R_p, yaw_p, target, f"sweep {posture}" + tag, mirrored))
                 headings.append((turn_about(R_p, up, np.pi), yaw_p + 180.0, target, f"sweep {posture} turned" + tag,
                                  mirrored))
@@ -292,7 +289,7 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
         for Rs, y, tgt, how, mirrored in headings:
             q = _init_params(ctx.model, Rs, tgt, base_l)
             with labels(ctx, mirrored):
-                q, _, rep_q = _fit_orient(ctx, q, tgt, icfg, ocfg)
+                q, _, rep_q = _fit_orient(ctx, q, tgt, icfg, ocfg, fit_rotation)
                 with torch.no_grad():  # choose on torso + face: the face tells a side view's facing
                     loss_q = float(_torso_loss(ctx, q, tgt, icfg, TORSO + FACE)())
             seconds += rep_q.seconds
@@ -308,21 +305,25 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     return p, info
 
 
-def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base: dict, icfg, postures=None):
-    """(R (3, 3), yaw degrees, summary dict or None) of the best start of the coarse sweep of
-    postures (default ``init.postures``) x headings (one forward pass each, scored on the torso
-    + face keypoints as ``ctx`` labels them); ``R0`` (facing the camera, upright) without a sweep."""
+def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base: dict, icfg):
+    """(R (3, 3), yaw degrees, summary dict or None, per posture) of the best start of the coarse
+    sweep of postures x headings (one forward pass each, scored on the torso + face keypoints
+    as ``ctx`` labels them); per posture: posture -> (R, yaw) of its best heading. ``R0``
+    (facing the camera, upright) and no postures without a sweep."""
     step = icfg.yaw_sweep_deg
-    postures = list(icfg.postures if postures is None else postures)
+    postures = list(icfg.postures)
     if step <= 0 and len(postures) <= 1:
-        return R0, 0.0, None
-    sweep = []
+        return R0, 0.0, None, {}
+    bests = {}
     for posture in postures:
         Rp = posture_rotation(R0, up, posture)
+        sweep = []
         for y in (np.arange(0.0, 360.0, step) if step > 0 else [0.0]):
             Ry = turn_about(Rp, up, np.deg2rad(y))
             q = _init_params(ctx.model, Ry, target, base)
             with torch.no_grad():
-                sweep.append((float(_torso_loss(ctx, q, target, icfg, TORSO + FACE)()), posture, float(y), Ry))
-    best = min(sweep, key=lambda t: t[0])
-    return best[3], best[2], {"posture": best[1], "yaw_deg": best[2], "loss": best[0]}
+                sweep.append((float(_torso_loss(ctx, q, target, icfg, TORSO + FACE)()), float(y), Ry))
+        bests[posture] = min(sweep, key=lambda t: t[0])
+    posture = min(bests, key=lambda k: bests[k][0])   # the first posture on a tie, as a single sweep
+    loss, yaw, R = bests[posture]
+    return R, yaw, {"posture": posture, "yaw_deg": yaw, "loss": loss}, {k: (b[2], b[1]) for k, b in bests.items()}
