@@ -142,10 +142,12 @@ def test_init_race_and_warm_start_freeze(setup):
     assert {"sweep, straight legs", "sweep turned, straight legs", "sweep, seated legs"} <= labels
     # the two best with the labels as detected, and the best with them mirrored (keypoint_labels.py)
     assert len(hyp["finished"]) == 3 and sum("mirrored labels" in f["start"] for f in hyp["finished"]) == 1
-    losses = {f["start"]: f["loss"] for f in hyp["finished"]}
-    weighed = {k: v / cfg.init.mirror_energy_ratio if "mirrored labels" in k else v for k, v in losses.items()}
+    choice = {f["start"]: f["choice"] for f in hyp["finished"]}
+    weighed = {k: v / cfg.init.mirror_energy_ratio if "mirrored labels" in k else v for k, v in choice.items()}
     assert weighed[hyp["chosen"]] == min(weighed.values())
-    assert res.stages[-1]["losses"][-1] == losses[hyp["chosen"]]  # the chosen one's stages are the ones kept
+    # the chosen one's stages are the ones kept; SMPLify-D has no contact term to leave out
+    chosen = next(f for f in hyp["finished"] if f["start"] == hyp["chosen"])
+    assert res.stages[-1]["losses"][-1] == chosen["loss"] == chosen["choice"] == res.stages[-1]["choice"]
     # the standing body: the straight-legged start wins, and the fit is close to the truth
     assert hyp["chosen"].endswith("straight legs")
     assert v2v(res.vertices, gt["vertices_world"]) < 80.0

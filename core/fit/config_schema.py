@@ -198,9 +198,14 @@ class InitConfig:
     orient_needs_hip: bool = True
     kabsch: bool = True              # also start from the rigid fit to the torso keypoints lifted onto the depth
     mirror_labels: bool = True       # also race starts fitted to the keypoints with left and right exchanged
-    # a body fitted to the mirrored labels wins only with a final energy below this fraction of
-    # the energy of the best body fitted to the labels as detected (detectors are mostly right)
+    # a body fitted to the mirrored labels wins only with a choice energy (below) under this
+    # fraction of the best body's fitted to the labels as detected (detectors are mostly right)
     mirror_energy_ratio: float = field(default=0.8, metadata=_range(0.01, 1.0))
+    # terms left out of the energy that chooses between finished bodies (the hypotheses, and a
+    # warm fit against its fresh start): PROX's contact term counts the contact-part vertices
+    # whose normals face a scene surface, nearly 1 each however far away, so its level says how
+    # many face one, not how well the body rests (support is the support check's job)
+    choose_without: list[str] = field(default_factory=lambda: ["contact"])
     kabsch_min_conf: float = field(default=0.3, metadata=_range(0.0, 1.0))
     kabsch_radius_px: float = field(default=15.0, metadata=_range(1.0))
     kabsch_behind: float = field(default=0.06, metadata=_range(0.0, 0.5))  # joint centre behind the skin, m
@@ -383,6 +388,10 @@ def validate(cfg: MethodConfig, where: str = "") -> MethodConfig:
         for term, weight in st.weights.items():
             if weight < 0:
                 raise ParameterError(f"{w}config key 'stages.{name}.weights.{term}': {weight!r} is negative")
+    unknown = sorted(set(cfg.init.choose_without) - set(TERMS))
+    if unknown:
+        raise ParameterError(f"{w}config key 'init.choose_without': unknown term '{unknown[0]}' "
+                             f"(known: {', '.join(TERMS)})")
     if cfg.warm_start.stages is not None:
         for n in cfg.warm_start.stages:
             if n not in cfg.stages:

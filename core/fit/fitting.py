@@ -148,6 +148,9 @@ def _run_stage(ctx, model, cfg: MethodConfig, name: str, st: StageConfig, params
                     divergence_factor=ocfg.divergence_factor)
     for n in names:
         params[n].requires_grad_(False)
+    if rep.stopped == "diverged" and rep.losses:
+        with torch.no_grad():  # the terms of the parameters kept, not of the step that was undone
+            energy()
     return rep, energy, time.perf_counter() - t0
 
 
@@ -162,21 +165,28 @@ def _record(timings, stages_run, name, rep, energy, seconds, flags):
 
 
 def _stage_record(name, rep, energy) -> dict:
-    """A stage's entry in ``FitResult.stages``."""
+    """A stage's entry in ``FitResult.stages``: its losses, how it stopped, its evaluations, the
+    final (unweighted) terms and ``choice``, the final loss less the weighted terms of
+    ``init.choose_without`` (the energy that chooses between finished bodies)."""
+    loss = float(rep.losses[-1]) if rep.losses else float("inf")
+    left_out = sum(energy.w.get(k, 0.0) * energy.last_terms.get(k, 0.0) for k in energy.ctx.cfg.init.choose_without)
+    choice = loss - left_out
     return {"name": name, "losses": rep.losses, "stopped": rep.stopped, "evaluations": rep.evaluations,
-            "terms": energy.last_terms}
+            "terms": energy.last_terms, "choice": choice if np.isfinite(choice) else float("inf")}
 
 
-def _schedule(ctx, model, cfg, stage_list, params, zones, warm, timings, records, flags, freeze=()) -> float:
-    """Run ``stage_list`` on ``params`` (in place); returns the last stage's final loss (inf
-    when there is no stage)."""
-    loss = float("inf")
+def _choice(records: list) -> float:
+    """The choice energy (``_stage_record``) of a fit's last stage record (inf when none)."""
+    last = records[-1] if records else {}
+    return float(last.get("choice", float("inf")))
+
+
+def _schedule(ctx, model, cfg, stage_list, params, zones, warm, timings, records, flags, freeze=()) -> None:
+    """Run ``stage_list`` on ``params`` (in place), appending a record per stage to ``records``."""
     for pos, (name, st) in enumerate(stage_list):
         ahead = "stage" if pos + 1 < len(stage_list) and _weights_fz(stage_list[pos + 1][1]) else None
         rep, energy, dt = _run_stage(ctx, model, cfg, name, st, params, zones, warm, flags, ahead, freeze=freeze)
         _record(timings, records, name, rep, energy, dt, flags)
-        loss = float(rep.losses[-1]) if rep.losses else float("inf")
-    return loss if np.isfinite(loss) else float("inf")
 
 
 def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidates, zones, warm, flags,
@@ -186,8 +196,9 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     and right exchanged, ``keypoint_labels.py``; none: ``params`` alone) runs ``init.screen_iter``
     iterations of the first stage (0: the whole stage); the ``init.keep`` lowest, and the
     lowest with mirrored labels (``_kept_starts``), run the whole schedule; the one
-    with the lowest final energy (the last stage's, the method's whole energy; a mirrored one's
-    divided by ``init.mirror_energy_ratio``) among the plausible ones wins (``plausibility.py``).
+    with the lowest choice energy (the last stage's final energy, the method's whole energy less
+    the terms of ``init.choose_without``; a mirrored one's divided by
+    ``init.mirror_energy_ratio``) among the plausible ones wins (``plausibility.py``).
     No plausible one: the lowest, flagged ``implausible``. Returns the chosen params (``ctx``
     keeps the chosen start's labels); its stage records join ``stages_run``."""
     if not stage_list:
@@ -213,7 +224,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         label, q, mirrored = starts[0]
         kept = [(float("inf"), label, {k: v.detach().clone() for k, v in q.items()}, mirrored, None, None, [])]
     finals = []
-    for loss0, label, q, mirrored, rep, energy, fl in kept:
+    for _race_loss, label, q, mirrored, rep, energy, fl in kept:
         records: list = []
         if rep is not None and screen == 0:   # the race ran the whole first stage
             records.append(_stage_record(name0, rep, energy))
@@ -221,9 +232,8 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         else:
             rest = stage_list
         with labels(ctx, mirrored):
-            loss = _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
-        if not rest:
-            loss = loss0
+            _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
+        loss = _choice(records)
         reasons = check_body(model, q, cfg.plausibility) + _support_reasons(ctx, model, q, cfg)
         finals.append((loss, label, q, mirrored, records, fl, reasons))
     plausible = [f for f in finals if not f[6]]
@@ -239,11 +249,17 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     stages_run.extend(records)
     diagnostics["hypotheses"] = {
         "raced": [{"start": r[1], "loss": r[0]} for r in raced],
-        "finished": [{"start": f[1], "loss": f[0], "implausible": f[6]} for f in finals],
+        "finished": [{"start": f[1], "loss": _last_loss(f[4]), "choice": f[0], "implausible": f[6]} for f in finals],
         "chosen": label}
     if reasons:
         diagnostics["plausibility"] = reasons
     return chosen
+
+
+def _last_loss(records: list) -> float:
+    """The final loss (the whole energy) of a fit's last stage record (inf when none)."""
+    losses = records[-1].get("losses") if records else None
+    return float(losses[-1]) if losses else float("inf")
 
 
 def _kept_starts(raced: list, keep: int) -> list:
@@ -290,7 +306,7 @@ def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, fl
              diagnostics) -> dict:
     """A warm-started fit that went wrong (``_went_wrong``) is fitted from a fresh start too,
     with the warm frame's frozen parameters (the shape) held at the previous fit's, so that the
-    two final energies compare the pose alone; the lower wins. ``diagnostics['recovery']`` says
+    two choice energies (``_stage_record``) compare the pose alone; the lower wins. ``diagnostics['recovery']`` says
     what happened."""
     previous = {k: torch.as_tensor(v, dtype=torch.float32).reshape(1, -1) for k, v in init.items() if k in base}
     for k in base:
@@ -300,7 +316,7 @@ def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, fl
         return params
     t0 = time.perf_counter()
     warm_mirrored = ctx.labels_mirrored
-    warm_loss = stages_run[-1]["losses"][-1] if stages_run and stages_run[-1].get("losses") else float("inf")
+    warm_loss = _choice([s for s in stages_run if s["name"] != "init"])
     held = tuple(n for n in cfg.warm_start.freeze if n in previous)
     base_held = {**base, **{n: previous[n].clone() for n in held}}
     cold, info = fit_init.initialise(ctx, frame, base_held)
@@ -310,7 +326,7 @@ def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, fl
     cold_flags: list = []
     cold = _fit_hypotheses(ctx, model, cfg, cfg.stage_list(False), cold, candidates, zones, False, cold_flags,
                            timings, cold_runs, cold_diag, freeze=held)
-    cold_loss = cold_runs[-1]["losses"][-1] if cold_runs and cold_runs[-1].get("losses") else float("inf")
+    cold_loss = _choice(cold_runs)
     timings["stages"]["recovery"] = time.perf_counter() - t0
     took = bool(np.isfinite(cold_loss) and cold_loss < warm_loss)
     diagnostics["recovery"] = {"why": why, "warm_loss": float(warm_loss), "cold_loss": float(cold_loss),
