@@ -175,9 +175,12 @@ def _stage_record(name, rep, energy) -> dict:
             "terms": energy.last_terms, "choice": choice if np.isfinite(choice) else float("inf")}
 
 
-def _choice(records: list) -> float:
-    """The choice energy (``_stage_record``) of a fit's last stage record (inf when none)."""
+def _choice(records: list, whole: bool = False) -> float:
+    """The choice energy (``_stage_record``) of a fit's last stage record, or with ``whole`` its
+    final loss (the whole energy); inf when there is none."""
     last = records[-1] if records else {}
+    if whole:
+        return float(last["losses"][-1]) if last.get("losses") else float("inf")
     return float(last.get("choice", float("inf")))
 
 
@@ -249,17 +252,11 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     stages_run.extend(records)
     diagnostics["hypotheses"] = {
         "raced": [{"start": r[1], "loss": r[0]} for r in raced],
-        "finished": [{"start": f[1], "loss": _last_loss(f[4]), "choice": f[0], "implausible": f[6]} for f in finals],
+        "finished": [{"start": f[1], "loss": _choice(f[4], whole=True), "choice": f[0], "implausible": f[6]} for f in finals],
         "chosen": label}
     if reasons:
         diagnostics["plausibility"] = reasons
     return chosen
-
-
-def _last_loss(records: list) -> float:
-    """The final loss (the whole energy) of a fit's last stage record (inf when none)."""
-    losses = records[-1].get("losses") if records else None
-    return float(losses[-1]) if losses else float("inf")
 
 
 def _kept_starts(raced: list, keep: int) -> list:
@@ -316,7 +313,7 @@ def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, fl
         return params
     t0 = time.perf_counter()
     warm_mirrored = ctx.labels_mirrored
-    warm_loss = _choice([s for s in stages_run if s["name"] != "init"])
+    warm_loss = _choice(stages_run)
     held = tuple(n for n in cfg.warm_start.freeze if n in previous)
     base_held = {**base, **{n: previous[n].clone() for n in held}}
     cold, info = fit_init.initialise(ctx, frame, base_held)
