@@ -227,3 +227,40 @@ def test_a_warm_frame_that_went_wrong_is_recovered_from_a_fresh_start(setup):
     assert v2v(res.vertices, gt["vertices_world"]) < 80.0
     fine = fit_frame(frame, prep, m, cfg, init=good.torch_params())
     assert "recovery" not in fine.diagnostics and "recovered" not in fine.flags
+
+
+def test_the_first_stage_moves_the_root_only_where_there_is_a_scan(setup):
+    """``optimise_with_scan``: SMPLify-D's body stage (shared by the three methods) also
+    optimises the translation when the frame has a scan, whose depth terms place the body; a
+    frame without one keeps the start's root (only the 2D keypoints would move it, along the
+    camera ray)."""
+    from dataclasses import replace
+
+    from core.fit.energy import make_context
+    from core.fit.fitting import _run_stage
+
+    m, scene, cam, prep, frame, gt = setup
+    cfg = load_config("smplify-d", FAST)
+    st = cfg.stages["body"]
+    assert st.optimise_with_scan == ["transl"] and "transl" not in st.optimise
+    truth = {k: torch.as_tensor(gt[k]) for k in ("global_orient", "transl", "body_pose", "betas")}
+    start = {k: v.clone() for k, v in truth.items()}
+    start["transl"] = start["transl"] + torch.tensor([[0.08, 0.0, 0.0]])   # 8 cm off, sideways
+    no_scan = replace(frame, scan_cam=np.zeros((0, 3), np.float32), scan_world=np.zeros((0, 3), np.float32))
+    moved = {}
+    for name, fr in (("scan", frame), ("no scan", no_scan)):
+        ctx = make_context(fr, prep, m, cfg, [], np.random.default_rng(0))
+        assert (ctx.scan_index is not None) == (name == "scan")
+        q = {k: v.clone() for k, v in start.items()}
+        _run_stage(ctx, m, cfg, "body", st, q, None, False, [])
+        moved[name] = float((q["transl"] - start["transl"]).norm())
+        if name == "scan":   # the scan pulls the root back toward the body it was rendered from
+            assert float((q["transl"] - truth["transl"]).norm()) < 0.08
+    assert moved["scan"] > 0.01, moved
+    assert moved["no scan"] == 0.0, moved
+    # the same stage told to optimise the translation anyway moves it on the 2D keypoints alone
+    st_all = replace(st, optimise=st.optimise + ["transl"])
+    ctx = make_context(no_scan, prep, m, cfg, [], np.random.default_rng(0))
+    q = {k: v.clone() for k, v in start.items()}
+    _run_stage(ctx, m, cfg, "body", st_all, q, None, False, [])
+    assert float((q["transl"] - start["transl"]).norm()) > 1e-3

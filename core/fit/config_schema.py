@@ -245,6 +245,9 @@ class StageConfig:
     """One named stage: the parameters it optimises and the weights of its terms."""
 
     optimise: list[str] = field(default_factory=lambda: list(PARAMETERS), metadata=_range(choices=OPTIMISABLE))
+    # optimised as well when the frame has a scan: there the depth terms place the body, while
+    # without one only the 2D keypoints would move these (the root along the camera ray)
+    optimise_with_scan: list[str] = field(default_factory=list, metadata=_range(choices=OPTIMISABLE))
     weights: dict[str, float] = field(default_factory=dict)    # term name -> weight (0: off)
     max_iter: int | None = field(default=None, metadata=_range(1))   # None: optim.max_iter
     max_outer: int | None = field(default=None, metadata=_range(1))  # None: optim's / warm_start's
