@@ -13,7 +13,8 @@ metres, and no joint angle beyond its limit by more than ``limit_margin`` radian
 ``check_support`` adds the scene: people rest on something (a floor, a seat, a bed), so a body
 whose every vertex is more than ``max_float`` metres from the scene floats, and one with a vertex
 more than ``max_sink`` metres inside the scene has sunk into the furniture (the scene's signed
-distance field, negative inside). Every synthetic ground-truth body is within 1 cm of the scene.
+distance field, negative inside). The synthetic ground-truth bodies are within 3 cm of their
+scene by the SDF grid (docs/method.md, section D: support).
 """
 from __future__ import annotations
 
