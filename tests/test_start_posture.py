@@ -93,7 +93,7 @@ def test_a_person_seen_without_hips_is_fitted_from_an_upright_start(anny_model, 
     assert res.diagnostics["hypotheses"]["chosen"].startswith("sweep upright")
     assert up > 0.5, up
     # from the sweep's lying posture alone, with the first stage's root fixed (as when these
-    # starts were added), the body ends upside down or on its side; with the root free that
-    # first stage turns this body upright from the lying start as well (up 0.73)
+    # starts were added), the body ends upside down or on its side (with the root free, the
+    # first stage turns this one upright from the lying start as well)
     up_before, _ = body_up(["init.orient_needs_hip=false", "stages.body.optimise_with_scan=[]"])
     assert up_before < 0.5, up_before
