@@ -131,8 +131,9 @@ def _run_stage(ctx, model, cfg: MethodConfig, name: str, st: StageConfig, params
             ctx.freezone = None
     energy = Energy(ctx, weights, params)
     frozen = (set(cfg.warm_start.freeze) if warm else set()) | set(freeze)
-    wanted = list(st.optimise) + ([n for n in st.optimise_with_scan if n not in st.optimise]
-                                  if ctx.scan_index is not None else [])
+    wanted = list(st.optimise)
+    if ctx.scan_index is not None:   # the depth terms place the body: these move as well
+        wanted += [n for n in st.optimise_with_scan if n not in wanted]
     names = [n for n in wanted if n in params and n not in frozen]
     default_outer = cfg.warm_start.max_outer if warm else ocfg.max_outer
     max_outer = st.max_outer if st.max_outer is not None else default_outer
