@@ -64,7 +64,8 @@ def test_scene_points_flying_pixels_and_strays_are_dropped_and_the_body_kept(sce
     stray = np.array([1.5, 0.0, 1.0]) + rng.normal(0, 0.02, (100, 3))
     kp = _keypoints(cam, body)
     pts = np.concatenate([body, floor, wall, fly, stray])
-    kept, rep = clean_scan(pts, cam, caster, kp, ScanCleanConfig())
+    dropped: dict = {}
+    kept, rep = clean_scan(pts, cam, caster, kp, ScanCleanConfig(), dropped=dropped)
     from scipy.spatial import cKDTree
 
     from_body = cKDTree(body).query(kept)[0] < 1e-9
@@ -75,6 +76,9 @@ def test_scene_points_flying_pixels_and_strays_are_dropped_and_the_body_kept(sce
     assert rep["flying"] >= 30 and rep["off_body"] >= 90
     assert rep["scene"] + rep["flying"] + rep["off_body"] + rep["far"] == len(pts) - len(kept)
     assert not rep["fallback"]
+    # what each test dropped comes back by test: the stray cluster is what the keypoint box dropped
+    assert {k: len(v) for k, v in dropped.items()} == {k: rep[k] for k in dropped} and "off_body" in dropped
+    assert (cKDTree(stray).query(dropped["off_body"])[0] < 1e-9).mean() > 0.9
 
 
 def test_switched_off_too_few_left_or_a_small_body(scene):
@@ -94,8 +98,10 @@ def test_switched_off_too_few_left_or_a_small_body(scene):
     box = np.array([[300.0, 300.0, 0.9]] * 4 + [[310.0, 310.0, 0.9]])   # keypoints far from the hand
     kp = np.zeros((25, 3))
     kp[:5] = box
-    kept, rep = clean_scan(np.concatenate([floor, hand]), cam, caster, kp, ScanCleanConfig())
+    dropped = {}
+    kept, rep = clean_scan(np.concatenate([floor, hand]), cam, caster, kp, ScanCleanConfig(), dropped=dropped)
     assert rep["fallback"] and not rep["too_few"] and rep["off_body"] == 0
+    assert set(dropped) == {"scene"}   # the undone tests dropped nothing in the end
     assert len(kept) == len(hand) and rep["scene"] == len(floor)
     nan = np.full((5, 3), np.nan)
     kept, rep = clean_scan(np.concatenate([floor, nan]), cam, caster, None, ScanCleanConfig(scene=False))

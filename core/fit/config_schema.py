@@ -76,6 +76,9 @@ class TermsConfig:
 @dataclass
 class VisibilityConfig:
     body_raycast: bool = True        # "facing the camera" refined by ray casting the body
+    # only vertices inside the colour and depth images, and not where cleaning dropped scan
+    # points that may be the person's, are visible (field_of_view.py)
+    field_of_view: bool = True
     scene_occlusion: bool = False    # vertices hidden by the scene are not matched to the scan
 
 

@@ -21,6 +21,7 @@ from ..geometry.nearest import NearestIndex
 from . import terms as T
 from .config_schema import MethodConfig
 from .correspondences import Correspondences
+from .field_of_view import LostCells, in_view
 from .scan_clean import clean_scan, noise_sigma
 from .term_registry import TERMS, Evaluation
 
@@ -64,6 +65,8 @@ class FrameContext:
     flags: list = field(default_factory=list)
     scan_clean: np.ndarray | None = None      # (M, 3) float64 world: the whole cleaned scan (before subsampling)
     scan_report: dict = field(default_factory=dict)   # ``scan_clean.clean_scan``'s counts
+    # image cells where cleaning dropped points that may be the person's (``field_of_view.py``)
+    scan_lost: LostCells | None = None
     shape_gain: float = 1.0   # the shape prior's weight factor from the evidence (``shape_gain``)
     s2m_sigma: float = 0.2    # metres: the scan -> mesh term's scale (``scan_scale``)
     # the keypoints as detected, and whether ``keypoints`` holds them with left and right
@@ -101,8 +104,12 @@ def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameCont
         k[k[:, 2] < tcfg.min_kp_conf, 2] = 0.0
         if (k[:, 2] > 0).sum() >= 2:
             kp = torch.as_tensor(k)
+    dropped: dict = {}
     scan, scan_report = clean_scan(frame.scan_world, prep.camera, prep.mesh_raycaster(),
-                                   kp.numpy() if kp is not None else None, cfg.scan_clean)
+                                   kp.numpy() if kp is not None else None, cfg.scan_clean, dropped=dropped)
+    # dropped points that may be the person's: the depth terms leave their pixels alone
+    lost = [dropped[t] for t in ("off_body", "far") if t in dropped]
+    lost_cells = LostCells.of_points(np.concatenate(lost), prep.camera) if lost else None
     clean = scan
     n = tcfg.scan_points
     if n and len(scan) > n:
@@ -126,7 +133,7 @@ def make_context(frame, prep, model, cfg: MethodConfig, flags, rng) -> FrameCont
         tsv=None, tsv_index=None, camera_center=torch.as_tensor(cam_c, dtype=torch.float32),
         contact_idx=contact, nonhead=nonhead, faces_np=model.faces.cpu().numpy(),
         edges=edges, surface_faces=surface_faces, flags=flags, scan_clean=clean, scan_report=scan_report,
-        shape_gain=shape_gain(len(clean), int((kp[:, 2] > 0).sum()) if kp is not None else 0, tcfg),
+        scan_lost=lost_cells, shape_gain=shape_gain(len(clean), int((kp[:, 2] > 0).sum()) if kp is not None else 0, tcfg),
         s2m_sigma=scan_scale(clean, prep.camera, cfg))
 
 
@@ -182,8 +189,10 @@ class Energy:
         self.last_root_vertices = (out.joints[0, 0], v)  # for whoever plans ahead (zone_schedule)
         if any(t.visibility for t in self.terms):
             scene_rc = self.ctx.prep.raycaster if self.vcfg.scene_occlusion else None
+            view = (in_view(v.numpy(), self.ctx.camera, getattr(self.ctx.prep, "calibration", None),
+                            lost=self.ctx.scan_lost) if self.vcfg.field_of_view else None)
             vis = T.visible_vertices(v.numpy(), self.ctx.faces_np, n.numpy(), self.ctx.camera.center_world,
-                                     body_raycast=self.vcfg.body_raycast, scene_raycaster=scene_rc)
+                                     body_raycast=self.vcfg.body_raycast, scene_raycaster=scene_rc, in_view=view)
             vis_t = torch.as_tensor(vis)
             self.vis_idx = torch.nonzero(vis_t).reshape(-1)
             e, f = self.ctx.edges, self.ctx.surface_faces

@@ -89,7 +89,8 @@ def far_from_middle(points: np.ndarray, cfg: ScanCleanConfig) -> np.ndarray:
     return np.linalg.norm(points - np.median(points, axis=0), axis=1) > cfg.max_extent
 
 
-def clean_scan(points: np.ndarray, camera, raycaster, keypoints, cfg: ScanCleanConfig) -> tuple[np.ndarray, dict]:
+def clean_scan(points: np.ndarray, camera, raycaster, keypoints, cfg: ScanCleanConfig,
+               dropped: dict | None = None) -> tuple[np.ndarray, dict]:
     """Cleaned scan and report.
 
     points: (N, 3) world frame, metres (non-finite rows are dropped first). camera: the frame's
@@ -97,6 +98,8 @@ def clean_scan(points: np.ndarray, camera, raycaster, keypoints, cfg: ScanCleanC
     None: no scene test). keypoints: (25, 3)
     or None. Returns ((M, 3) float64 kept points, report) with report = {'total', one count
     per test in ``TESTS`` (points that test dropped), 'kept', 'fallback', 'too_few'}.
+    dropped: a dict that receives, per test that dropped points, those points ((K, 3) float64
+    world); a test undone by the fallback leaves nothing there.
     """
     p = np.asarray(points, np.float64).reshape(-1, 3)
     p = p[np.isfinite(p).all(1)]
@@ -118,6 +121,8 @@ def clean_scan(points: np.ndarray, camera, raycaster, keypoints, cfg: ScanCleanC
             continue
         drop = test(kept)
         report[name] = int(drop.sum())
+        if dropped is not None and drop.any():
+            dropped[name] = kept[drop]
         kept = kept[~drop]
         if name == "scene":
             after_scene = kept
@@ -127,5 +132,8 @@ def clean_scan(points: np.ndarray, camera, raycaster, keypoints, cfg: ScanCleanC
     if len(kept) < min(cfg.min_kept, len(after_scene)):
         report.update({t: 0 for t in TESTS if t != "scene"}, fallback=True)
         kept = after_scene
+        if dropped is not None:
+            for t in TESTS[1:]:
+                dropped.pop(t, None)
     report["kept"] = int(len(kept))
     return kept, report

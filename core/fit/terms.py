@@ -205,16 +205,19 @@ def dense_surface(verts: torch.Tensor, edges: torch.Tensor, faces: torch.Tensor)
 
 def visible_vertices(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray,
                      camera_center: np.ndarray, body_raycast: bool = True,
-                     scene_raycaster=None, eps: float = 0.01) -> np.ndarray:
+                     scene_raycaster=None, eps: float = 0.01, in_view: np.ndarray | None = None) -> np.ndarray:
     """(V,) bool visibility of body vertices from the camera (world frame).
 
-    Facing the camera (normal . (camera - v) > 0); with ``body_raycast`` also not hidden by the
+    Facing the camera (normal . (camera - v) > 0); with ``in_view`` ((V,) bool,
+    ``field_of_view.in_view``) also inside the images; with ``body_raycast`` also not hidden by the
     body itself (first hit of the ray camera -> vertex); with ``scene_raycaster`` also not hidden
     by the scene. Computed on detached data once per outer step.
     """
     v = np.asarray(vertices, np.float64)
     to_cam = camera_center[None] - v
     vis = (np.asarray(normals, np.float64) * to_cam).sum(1) > 0
+    if in_view is not None:
+        vis &= np.asarray(in_view, bool)
     if body_raycast and vis.any():
         from ..geometry.raycast import RayCaster
 
