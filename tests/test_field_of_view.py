@@ -51,32 +51,47 @@ def test_the_depth_image_bounds_the_view_where_the_colour_image_is_wider(calibra
     assert not in_view(outside, cam, calibration).any()
 
 
-def test_the_depth_terms_leave_out_body_parts_below_the_image(anny_model):
-    from core.fit.config import load_config
-    from core.fit.energy import Energy, make_context
+def _standing_body(model, camera):
+    """A standing body in an empty room seen by ``camera``: (frame, scene prep, params, vertices)."""
     from core.fit.scene_prep import prepare_scene
     from core.synth import tiny_scenes as S
 
-    m = anny_model
-    cam = S.default_camera(distance=1.2)   # so close that the image ends at the knees
     scene = S.simple_scene(table=False)
-    prep = prepare_scene(scene, camera=cam, sdf_dim=24, use_cache=False)
-    params = S.standing_params(m)
-    frame, _ = S.render_frame(m, params, scene, cam, stride=8)
+    prep = prepare_scene(scene, camera=camera, sdf_dim=24, use_cache=False)
+    params = S.standing_params(model)
+    frame, _ = S.render_frame(model, params, scene, camera, stride=8)
     with torch.no_grad():
-        verts = m(**params).vertices[0].numpy()
-    shown = in_view(verts, cam)
-    assert 0.1 < (~shown).mean() < 0.6      # the legs below the image, the rest in it
-    seen = {}
+        verts = model(**params).vertices[0].numpy()
+    return frame, prep, params, verts
+
+
+def _matched(model, frame, prep, params) -> tuple[dict, dict]:
+    """The vertices SMPLify-D's depth stage matches to the scan ({field_of_view: set of
+    indices}) and the scan-cleaning report, with and without ``visibility.field_of_view``."""
+    from core.fit.config import load_config
+    from core.fit.energy import Energy, make_context
+
+    seen, report = {}, {}
     for fov in (True, False):
         cfg = load_config("smplify-d", [f"visibility.field_of_view={str(fov).lower()}"])
-        ctx = make_context(frame, prep, m, cfg, [], np.random.default_rng(0))
+        ctx = make_context(frame, prep, model, cfg, [], np.random.default_rng(0))
         e = Energy(ctx, dict(cfg.stages["depth"].weights), params)
         e.refresh()
-        seen[fov] = e.vis_idx.numpy()
-    assert shown[seen[True]].all()                       # only vertices in the image are matched
-    assert (~shown[seen[False]]).sum() > 50              # without the test, the legs below it were
-    assert set(seen[True]) == {i for i in seen[False] if shown[i]}
+        seen[fov], report = set(e.vis_idx.tolist()), ctx.scan_report
+    return seen, report
+
+
+def test_the_depth_terms_leave_out_body_parts_below_the_image(anny_model):
+    from core.synth import tiny_scenes as S
+
+    cam = S.default_camera(distance=1.2)   # so close that the image ends at the knees
+    frame, prep, params, verts = _standing_body(anny_model, cam)
+    shown = in_view(verts, cam)
+    assert 0.1 < (~shown).mean() < 0.6      # the legs below the image, the rest in it
+    seen, _ = _matched(anny_model, frame, prep, params)
+    assert all(shown[i] for i in seen[True])             # only vertices in the image are matched
+    assert sum(not shown[i] for i in seen[False]) > 50   # without the test, the legs below it were
+    assert seen[True] == {i for i in seen[False] if shown[i]}
 
 
 def test_lost_cells_cover_their_points_and_one_cell_around():
@@ -97,32 +112,15 @@ def test_lost_cells_cover_their_points_and_one_cell_around():
 
 
 def test_the_depth_terms_leave_alone_the_legs_whose_scan_the_keypoint_box_dropped(anny_model):
-    from core.fit.config import load_config
-    from core.fit.energy import Energy, make_context
-    from core.fit.scene_prep import prepare_scene
-    from core.synth import tiny_scenes as S
-
-    m = anny_model
-    cam = S.default_camera()
-    scene = S.simple_scene(table=False)
-    prep = prepare_scene(scene, camera=cam, sdf_dim=24, use_cache=False)
-    params = S.standing_params(m)
-    frame, _ = S.render_frame(m, params, scene, cam, stride=8)
-    kp = np.asarray(frame.keypoints, np.float64).copy()
-    kp[[10, 11, 13, 14, 19, 20, 21, 22, 23, 24], 2] = 0.0     # the knees, ankles and feet undetected
     import dataclasses
 
-    frame = dataclasses.replace(frame, keypoints=kp)
-    with torch.no_grad():
-        verts = m(**params).vertices[0].numpy()
-    seen = {}
-    for fov in (True, False):
-        cfg = load_config("smplify-d", [f"visibility.field_of_view={str(fov).lower()}"])
-        ctx = make_context(frame, prep, m, cfg, [], np.random.default_rng(0))
-        e = Energy(ctx, dict(cfg.stages["depth"].weights), params)
-        e.refresh()
-        seen[fov] = set(e.vis_idx.tolist())
-    assert ctx.scan_report["off_body"] > 100              # the box dropped the legs' scan points
+    from core.synth import tiny_scenes as S
+
+    frame, prep, params, verts = _standing_body(anny_model, S.default_camera())
+    kp = np.asarray(frame.keypoints, np.float64).copy()
+    kp[[10, 11, 13, 14, 19, 20, 21, 22, 23, 24], 2] = 0.0     # the knees, ankles and feet undetected
+    seen, report = _matched(anny_model, dataclasses.replace(frame, keypoints=kp), prep, params)
+    assert report["off_body"] > 100                       # the box dropped the legs' scan points
     low = {i for i in range(len(verts)) if verts[i, 2] < 0.3}   # shins and feet, well below the box
     assert len(low & seen[False]) > 20                    # without the test they were matched
     assert not low & seen[True]                           # with it, they are left alone
