@@ -57,7 +57,7 @@ class LostCells:
         """(N,) bool: colour pixels ``uv`` (N, 2) of points at depth ``z`` (N,) in a lost cell."""
         h, w = self.cells.shape
         c = np.floor(uv / self.stride).astype(np.int64)
-        ok = (z > MIN_DEPTH) & (c[:, 0] >= 0) & (c[:, 0] < w) & (c[:, 1] >= 0) & (c[:, 1] < h)
+        ok = in_image(c, z, w, h)   # the cell grid is an image of w x h cells
         out = np.zeros(len(uv), bool)
         out[ok] = self.cells[c[ok, 1], c[ok, 0]]
         return out
@@ -91,9 +91,8 @@ def in_view(points_world: np.ndarray, camera, calibration=None, lost: LostCells 
         & (np.abs(uvi[:, 1] - K.height / 2) < NEAR * K.height / 2)
     seen = np.zeros(len(idx), bool)
     if near.any():
-        Kmat = np.array([[K.fx, 0.0, K.cx], [0.0, K.fy, K.cy], [0.0, 0.0, 1.0]])
         uvd, _ = cv2.projectPoints(np.ascontiguousarray(ir[near]).reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
-                                   Kmat, np.asarray(K.dist, np.float64))
+                                   K.K, np.asarray(K.dist, np.float64))
         seen[near] = in_image(uvd.reshape(-1, 2), zi[near], K.width, K.height)
     ok[idx] = seen
     return ok
