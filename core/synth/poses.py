@@ -10,6 +10,33 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..fit.plausibility import rest_height
+
+# The synthetic people's rest heights, metres. Inside the plausibility check's default range
+# (``PlausibilityConfig.height_range``, 0.9-2.2 m) by 0.1 m on each side, so that the check never
+# calls a true body implausible and a good fit of a person at either end (a few centimetres off
+# in height) still passes it. Anny's phenotype box alone spans 0.45-2.44 m.
+HEIGHT_RANGE = (1.0, 2.1)
+
+
+def within_height(model, betas: torch.Tensor, lo: float, hi: float, steps: int = 24) -> torch.Tensor:
+    """``betas`` (1, n) float32 if the rest height is within [lo, hi] metres; otherwise the betas
+    moved towards the mean shape (zero betas, whose height must be inside the range), scaled by
+    the largest factor in [0, 1] that brings the height inside, found by bisection. Deterministic:
+    no random draw, so the rest of a recording's stream is not shifted by it."""
+    if lo <= rest_height(model, betas) <= hi:
+        return betas
+    if not lo <= rest_height(model, torch.zeros_like(betas)) <= hi:
+        raise ValueError(f"the model's mean shape is outside the height range {lo}-{hi} m")
+    inside, outside = 0.0, 1.0
+    for _ in range(steps):
+        mid = 0.5 * (inside + outside)
+        if lo <= rest_height(model, betas * mid) <= hi:
+            inside = mid
+        else:
+            outside = mid
+    return betas * inside
+
 
 def _arms(rng, style: str) -> dict:
     """Arm poses: 'sides', 'lap', 'table', 'reach', 'phone', 'crossed'."""
@@ -136,9 +163,12 @@ def place_body(model, scene, support, rng, max_tries: int = 6, tol: float = 0.01
 
     Returns (params dict of (1, ...) float32 tensors, world-frame vertices (V, 3) numpy,
     max penetration in metres), or None if no placement within ``tol`` was found.
-    Resting contact: the body's lowest supported part touches the support top (z).
+    Resting contact: the body's lowest supported part touches the support top (z). The shape is
+    drawn uniformly in [-0.45, 0.45] per beta (Anny: 90 % of its phenotype range), then kept to
+    ``HEIGHT_RANGE``.
     """
     betas = torch.tensor(rng.uniform(-0.45, 0.45, size=(1, model.num_betas)), dtype=torch.float32)
+    betas = within_height(model, betas, *HEIGHT_RANGE)
     for _ in range(max_tries):
         pose = POSE_KINDS[support.kind](rng)
         R = orientation(support.kind, support.facing, rng)
