@@ -148,3 +148,38 @@ def test_a_warm_frame_takes_the_labels_of_the_previous_fit(anny_model, room):
                           init=first.torch_params())
     assert "keypoints_mirrored" not in believing.flags
     assert v2v(believing.vertices, gt["vertices_world"]) > v2v(nxt.vertices, gt["vertices_world"]) + 20.0
+
+
+def test_a_turned_view_with_mirrored_detections_gets_a_kabsch_start_from_the_mirrored_labels(anny_model, room):
+    """A person turned 45 degrees from the camera whose detector exchanged left and right: the
+    rigid fit of the torso lifted onto the depth, with the labels mirrored back, starts facing
+    the way the person does (known answer: the true forward direction); the Kabsch start from
+    the labels as detected faces the other way. Without ``init.mirror_kabsch`` that start is not
+    among the candidates."""
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    from core.body.rotations import axis_angle_to_matrix
+    from core.fit import init as fit_init
+    from core.fit.config import load_config
+    from core.fit.energy import make_context
+    from core.synth import tiny_scenes as S
+
+    m, prep = anny_model, room[2]
+    turned = (Rotation.from_rotvec([0.0, 0.0, np.pi / 4]) * Rotation.from_rotvec(S.FACING_CAMERA)).as_rotvec()
+    frame, gt = _render(m, room, {"left_shoulder": [0.0, 0.0, -0.6]}, orient=tuple(turned))
+    frame = dataclasses.replace(frame, keypoints=frame.keypoints[BODY25_MIRROR])
+    true_fwd = axis_angle_to_matrix(gt["params"]["global_orient"])[0, :, 2].numpy()
+
+    def candidates(overrides):
+        cfg = load_config("ours", ["init.max_iter=15", "init.yaw_sweep_deg=90.0", *overrides])
+        ctx = make_context(frame, prep, m, cfg, [], np.random.default_rng(0))
+        _, info = fit_init.initialise(ctx, frame, m.zero_params(1))
+        return {label: axis_angle_to_matrix(q["global_orient"])[0, :, 2].numpy() @ true_fwd
+                for label, q, _ in info["candidates"]}
+
+    facing = candidates([])
+    assert facing["kabsch, mirrored labels, straight legs"] > 0.9, facing
+    assert facing["kabsch, straight legs"] < 0.0, facing
+    assert not any(label.startswith("kabsch, mirrored") for label in candidates(["init.mirror_kabsch=false"]))

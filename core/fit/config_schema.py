@@ -201,6 +201,7 @@ class InitConfig:
     orient_needs_hip: bool = True
     kabsch: bool = True              # also start from the rigid fit to the torso keypoints lifted onto the depth
     mirror_labels: bool = True       # also race starts fitted to the keypoints with left and right exchanged
+    mirror_kabsch: bool = True       # with mirror_labels, the Kabsch start from the mirrored labels too
     # a body fitted to the mirrored labels wins only with a choice energy (below) under this
     # fraction of the best body's fitted to the labels as detected (detectors are mostly right)
     mirror_energy_ratio: float = field(default=0.8, metadata=_range(0.01, 1.0))

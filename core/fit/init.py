@@ -246,8 +246,9 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
                  and np.linalg.norm(kp[a, :2] - kp[b, :2]) < icfg.flip_threshold_px)
     # the labels as the context holds them and, with ``init.mirror_labels`` and a scan, left and
     # right exchanged (``keypoint_labels.py``; without depth nothing tells a body from its
-    # mirrored twin turned 180 degrees): each gets its own sweep; the flip test and the Kabsch
-    # start only the labels as held (mirrored, they would repeat a start turned 180 degrees)
+    # mirrored twin turned 180 degrees): each gets its own sweep and (``init.mirror_kabsch``)
+    # Kabsch start; the flip test only the labels as held (mirrored, it would repeat a start
+    # turned 180 degrees with the same 2D layout and the same side towards the camera)
     held = ctx.labels_mirrored
     mirror = icfg.mirror_labels and ctx.keypoints_detected is not None and ctx.scan_index is not None
     label_sets = [held, not held] if mirror else [held]
@@ -262,6 +263,14 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
             info["sweep_best"] = sweep_best
         headings.append((R_start, yaw, target, "sweep" + tag, mirrored))
         if mirrored != held:
+            # the rigid fit to the lifted torso as mirrored: in 2D it repeats the held labels' Kabsch
+            # start turned 180 degrees, but the depth tells the two apart (front or back towards
+            # the camera), and a side view's best sweep heading can be far from either
+            if icfg.kabsch and icfg.mirror_kabsch:
+                with labels(ctx, mirrored):
+                    k = kabsch_start(ctx, base, icfg)
+                if k is not None:
+                    headings.append((k[0], float("nan"), k[1], "kabsch" + tag, mirrored))
             continue
         # the flip test: the start turned 180 degrees about the vertical as well -- when the
         # shoulders are close (as in the reference), or always with ``init.always_flip`` (2D
