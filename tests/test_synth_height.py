@@ -45,7 +45,12 @@ def test_heights_kept_in_range_and_in_range_draws_unchanged(anny_model):
 
 def test_true_bodies_pass_the_check(anny_model):
     cfg = PlausibilityConfig()
-    for betas in _draws(anny_model, 20, seed=11):
+    lo, hi = cfg.height_range
+    failed_before = 0
+    for betas in _draws(anny_model, 60, seed=11):
+        if not lo <= rest_height(anny_model, betas) <= hi:
+            failed_before += 1   # a toddler or a giant: the check would call the truth implausible
         kept = within_height(anny_model, betas, *HEIGHT_RANGE)
         params = {"betas": kept, "body_pose": torch.zeros(1, 3 * anny_model.num_body_joints)}
         assert check_body(anny_model, params, cfg) == []
+    assert failed_before >= 1
