@@ -19,6 +19,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -1068,12 +1069,14 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
                     result[self._key] = res
                     return {"FINISHED"}
 
-            def drive(op, first_event=None):
+            def drive(op, first_event=None, after_first=None):
                 op.begin_modal(bpy.context, work=op._work_fn)
                 busy = jobs.busy()
                 seen, ret, t0 = set(), None, time.monotonic()
                 if first_event is not None:
                     esc = op.modal(bpy.context, first_event)
+                    if after_first is not None:
+                        after_first()
                 else:
                     esc = None
                 while ret is None and time.monotonic() - t0 < 120:
@@ -1090,9 +1093,19 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             full = drive(FakeOp(real_fit_work(req), "full"))
             full["fitted"] = result["full"].fitted if "full" in result else None
             full["busy_after"] = jobs.busy()
-            # Esc right away: the worker stops at its next check, nothing is fitted
-            cancel = drive(FakeOp(real_fit_work(fit_op.fit_request(bpy.context, names=FR[:2])), "cancel"),
-                           first_event=_FakeEvent("ESC", "PRESS"))
+            # Esc right away: the worker stops at its next check, nothing is fitted. The worker
+            # waits for the press before it starts, so that the press lands before the worker's
+            # first check whatever the scheduler does (with the scene and the model cached, the
+            # worker can otherwise reach its first frame before the main thread sends Esc)
+            pressed = threading.Event()
+            cancel_work = real_fit_work(fit_op.fit_request(bpy.context, names=FR[:2]))
+
+            def after_the_press(progress, should_stop):
+                pressed.wait(30.0)
+                return cancel_work(progress, should_stop)
+
+            cancel = drive(FakeOp(after_the_press, "cancel"), first_event=_FakeEvent("ESC", "PRESS"),
+                           after_first=pressed.set)
             b2 = result.get("cancel")
             cancel.update(cancelled=b2.cancelled if b2 else None, fitted=b2.fitted if b2 else None,
                           busy_after=jobs.busy())
