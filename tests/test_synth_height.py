@@ -5,14 +5,13 @@ import torch
 
 from core.fit.config_schema import PlausibilityConfig
 from core.fit.plausibility import check_body, rest_height
-from core.synth.poses import HEIGHT_RANGE, within_height
+from core.synth.poses import HEIGHT_RANGE, draw_betas, within_height
 
 
 def _draws(model, count: int, seed: int) -> list[torch.Tensor]:
     """Betas drawn as ``place_body`` draws them, before the height is kept in range."""
     rng = np.random.default_rng(seed)
-    return [torch.tensor(rng.uniform(-0.45, 0.45, size=(1, model.num_betas)), dtype=torch.float32)
-            for _ in range(count)]
+    return [draw_betas(model, rng) for _ in range(count)]
 
 
 def test_range_inside_the_check_with_margin():

@@ -267,10 +267,9 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
             # start turned 180 degrees, but the depth tells the two apart (front or back towards
             # the camera), and a side view's best sweep heading can be far from either
             if icfg.kabsch and icfg.mirror_kabsch:
-                with labels(ctx, mirrored):
-                    k = kabsch_start(ctx, base, icfg)
-                if k is not None:
-                    headings.append((k[0], float("nan"), k[1], "kabsch" + tag, mirrored))
+                h = _kabsch_heading(ctx, base, icfg, mirrored, tag)
+                if h is not None:
+                    headings.append(h)
             continue
         # the flip test: the start turned 180 degrees about the vertical as well -- when the
         # shoulders are close (as in the reference), or always with ``init.always_flip`` (2D
@@ -287,10 +286,10 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
                 headings.append((turn_about(R_p, up, np.pi), yaw_p + 180.0, target, f"sweep {posture} turned" + tag,
                                  mirrored))
         if icfg.kabsch:
-            k = kabsch_start(ctx, base, icfg)
-            if k is not None:
-                headings.append((k[0], float("nan"), k[1], "kabsch" + tag, mirrored))
-                info["kabsch_root"] = k[1].tolist()
+            h = _kabsch_heading(ctx, base, icfg, mirrored, tag)
+            if h is not None:
+                headings.append(h)
+                info["kabsch_root"] = h[2].tolist()
     tried, fitted = [], []
     seconds, evals = 0.0, 0
     for legs in icfg.legs:
@@ -312,6 +311,15 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
                 chosen=chosen, flipped=bool("turned" in chosen))
     info["candidates"] = [(label, q, mirrored) for _, label, q, mirrored in fitted]
     return p, info
+
+
+def _kabsch_heading(ctx, base: dict, icfg, mirrored: bool, tag: str) -> tuple | None:
+    """The Kabsch start (``kabsch_start``) from the keypoints labelled ``mirrored``, as a heading
+    of ``initialise``: (R (3, 3), yaw nan, root target (3,) world, label, mirrored); None when the
+    torso cannot be lifted onto the scan."""
+    with labels(ctx, mirrored):
+        k = kabsch_start(ctx, base, icfg)
+    return None if k is None else (k[0], float("nan"), k[1], "kabsch" + tag, mirrored)
 
 
 def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base: dict, icfg):

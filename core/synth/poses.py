@@ -19,6 +19,12 @@ from ..fit.plausibility import rest_height
 HEIGHT_RANGE = (1.0, 2.1)
 
 
+def draw_betas(model, rng) -> torch.Tensor:
+    """(1, n) float32 betas drawn uniformly in [-0.45, 0.45] each (Anny: 90 % of its phenotype
+    range), before ``within_height``."""
+    return torch.tensor(rng.uniform(-0.45, 0.45, size=(1, model.num_betas)), dtype=torch.float32)
+
+
 def within_height(model, betas: torch.Tensor, lo: float, hi: float, steps: int = 24) -> torch.Tensor:
     """``betas`` (1, n) float32 if the rest height is within [lo, hi] metres; otherwise the betas
     moved towards the mean shape (zero betas, whose height must be inside the range), scaled by
@@ -164,11 +170,9 @@ def place_body(model, scene, support, rng, max_tries: int = 6, tol: float = 0.01
     Returns (params dict of (1, ...) float32 tensors, world-frame vertices (V, 3) numpy,
     max penetration in metres), or None if no placement within ``tol`` was found.
     Resting contact: the body's lowest supported part touches the support top (z). The shape is
-    drawn uniformly in [-0.45, 0.45] per beta (Anny: 90 % of its phenotype range), then kept to
-    ``HEIGHT_RANGE``.
+    ``draw_betas``, kept to ``HEIGHT_RANGE``.
     """
-    betas = torch.tensor(rng.uniform(-0.45, 0.45, size=(1, model.num_betas)), dtype=torch.float32)
-    betas = within_height(model, betas, *HEIGHT_RANGE)
+    betas = within_height(model, draw_betas(model, rng), *HEIGHT_RANGE)
     for _ in range(max_tries):
         pose = POSE_KINDS[support.kind](rng)
         R = orientation(support.kind, support.facing, rng)
