@@ -148,6 +148,9 @@ def test_init_race_and_warm_start_freeze(setup):
     # the chosen one's stages are the ones kept; SMPLify-D has no contact term to leave out
     chosen = next(f for f in hyp["finished"] if f["start"] == hyp["chosen"])
     assert res.stages[-1]["losses"][-1] == chosen["loss"] == chosen["choice"] == res.stages[-1]["choice"]
+    # every finished start's choice energy after each of its stages, and its labelling
+    assert chosen["stage_choices"] == {r["name"]: r["choice"] for r in res.stages if r["name"] in chosen["stage_choices"]}
+    assert all(f["mirrored"] == ("mirrored labels" in f["start"]) for f in hyp["finished"])
     # the standing body: the straight-legged start wins, and the fit is close to the truth
     assert hyp["chosen"].endswith("straight legs")
     assert v2v(res.vertices, gt["vertices_world"]) < 80.0

@@ -255,7 +255,8 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     stages_run.extend(records)
     diagnostics["hypotheses"] = {
         "raced": [{"start": r[1], "loss": r[0]} for r in raced],
-        "finished": [{"start": f[1], "loss": _choice(f[4], whole=True), "choice": f[0], "implausible": f[6]} for f in finals],
+        "finished": [{"start": f[1], "loss": _choice(f[4], whole=True), "choice": f[0], "implausible": f[6],
+                      "mirrored": bool(f[3]), "stage_choices": {r["name"]: r["choice"] for r in f[4]}} for f in finals],
         "chosen": label}
     if reasons:
         diagnostics["plausibility"] = reasons
