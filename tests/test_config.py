@@ -15,7 +15,9 @@ def test_every_method_config_loads_and_the_ablations_change_fz_tsv():
     assert COMPARED == ("fz-tsv", "prox-d", "smplify-d") and set(COMPARED) <= set(METHODS)
     assert list(cfgs["smplify-d"].stages) == ["body", "depth", "refine"]
     assert list(cfgs["prox-d"].stages) == list(cfgs["fz-tsv"].stages) == ["body", "depth", "refine", "scene", "contact"]
-    assert all("sdf" not in s.weights for s in cfgs["fz-tsv"].stages.values())
+    # the skin's penetration term only in the last stage; the ablation drops it
+    assert [n for n, s in cfgs["fz-tsv"].stages.items() if s.weights.get("sdf", 0) > 0] == ["contact"]
+    assert all(s.weights.get("sdf", 0) == 0 for s in cfgs["fz-tsv-no-sdf"].stages.values())
     assert all(s.weights.get("fz", 0) == 0 for s in cfgs["fz-tsv-no-fz"].stages.values())
     assert cfgs["fz-tsv"].stages["scene"].weights["fz"] > 0
     assert cfgs["fz-tsv-no-tsv"].tsv.use is False and cfgs["fz-tsv"].tsv.use is True

@@ -25,7 +25,8 @@ CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 METHODS = ("smplify-d", "prox-d", "fz-tsv", "fz-tsv-no-fz", "fz-tsv-no-tsv", "fz-tsv-no-vm", "fz-tsv-fznet",
            "fz-tsv-one-start", "fz-tsv-raw-scan", "fz-tsv-any-body", "fz-tsv-no-recovery", "fz-tsv-fixed-scales",
            "fz-tsv-no-support", "fz-tsv-same-labels", "fz-tsv-one-posture",
-           "fz-tsv-whole-energy", "fz-tsv-fixed-root", "fz-tsv-no-fov", "fz-tsv-no-mirror-kabsch")
+           "fz-tsv-whole-energy", "fz-tsv-fixed-root", "fz-tsv-no-fov", "fz-tsv-no-mirror-kabsch",
+           "fz-tsv-no-sdf")
 # The three methods users compare, the paper's first (Compare Methods, the figure, the demo).
 COMPARED = ("fz-tsv", "prox-d", "smplify-d")
 # Older names, kept for scripts: "ours" was the paper's method before it had a descriptive id.
