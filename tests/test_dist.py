@@ -8,7 +8,10 @@ among it), with a fresh Blender user folder and home, fit a synthetic frame thro
 import a capture of a photograph through Import Capture with the bundled person detector
 (``tests/extension_child.py --dist``). The fresh environment and the wheels are cached under
 ``build/`` (keyed by the pins), so a repeat run skips the downloads; a clean clone builds them
-from the package registries (and ``/opt/wheels`` for the Linux CPU torch).
+from the package registries (and ``/opt/wheels`` for the Linux CPU torch). The zip and the
+unpacked install (about 2 GB) are removed after the test, also after a failure unless
+``FZ_KEEP_TEST_OUTPUT=1``; with less free disk than the test needs it is skipped, saying so,
+instead of filling the disk for every test after it.
 """
 from __future__ import annotations
 
@@ -197,13 +200,36 @@ def _photo_capture(work: Path) -> dict:
     return {"source": str(src), "out": str(work / "capture_data"), "expected": expected}
 
 
+# Disk the slow test needs beyond what is cached (peak use measured: 3.7 GB from an empty ``build/``,
+# 2.3 GB with the environment and the wheels cached):
+# the zip and the unpacked install always, the fresh environment and the wheels when not cached.
+ZIP_AND_INSTALL_GB, VENV_GB, WHEELS_GB = 2.5, 1.0, 0.5
+
+
+def disk_needed_gb(build: Path = BUILD) -> float:
+    """GB of free disk the slow test needs under ``build``, less what earlier runs cached there."""
+    cached_venv = any(build.glob("venv-*/.fz-ready"))
+    cached_wheels = any((ROOT / "build" / "wheels" / "linux-x64").glob("torch-*.whl"))
+    return ZIP_AND_INSTALL_GB + (0 if cached_venv else VENV_GB) + (0 if cached_wheels else WHEELS_GB)
+
+
+def keep_output() -> bool:
+    """FZ_KEEP_TEST_OUTPUT=1 keeps the slow test's unpacked install after a failure, to look at."""
+    return os.environ.get("FZ_KEEP_TEST_OUTPUT", "") == "1"
+
+
 @pytest.fixture(scope="module")
 def dist_run(tmp_path_factory, anny_model):
     if not HAS_BPY:
         pytest.skip("needs the bpy module (for Blender's extension tool and the fixture)")
+    BUILD.mkdir(parents=True, exist_ok=True)
+    need, free = disk_needed_gb(), shutil.disk_usage(BUILD).free / 1e9
+    if free < need:  # a full disk would fail this test and every later test that writes a file
+        pytest.skip(f"needs {need:.1f} GB of free disk under {BUILD}, {free:.1f} GB free")
     timings = {}
     t0 = time.monotonic()
-    zip_path, build_out = build_linux_zip(BUILD / "dist")
+    zip_dir = tmp_path_factory.mktemp("dist_zip")
+    zip_path, build_out = build_linux_zip(zip_dir)
     timings["build_zip"] = time.monotonic() - t0
     t0 = time.monotonic()
     python = fresh_venv()
@@ -227,8 +253,10 @@ def dist_run(tmp_path_factory, anny_model):
               "facts": facts, "zip": zip_path, "build_out": build_out, "python": python, "work": work,
               "timings": timings, "fixture": fx, "capture": capture}
     yield result
-    if facts and not facts["errors"] and proc.returncode == 0 and (facts.get("fit") or {}).get("result") == ["FINISHED"]:
-        shutil.rmtree(work, ignore_errors=True)  # 1.5 GB of unpacked wheels; kept after a failure, to look at
+    passed = facts and not facts["errors"] and proc.returncode == 0 and (facts.get("fit") or {}).get("result") == ["FINISHED"]
+    if passed or not keep_output():  # 1.5 GB of unpacked wheels and a 0.4 GB zip
+        shutil.rmtree(work, ignore_errors=True)
+        shutil.rmtree(zip_dir, ignore_errors=True)
 
 
 @pytest.mark.slow

@@ -25,7 +25,7 @@ in its ``wheels/`` folder, the seed in ``anny_seed/``, and a manifest that lists
 built (``platforms = [...]``); the committed manifest is never changed. Blender's own tool
 builds one zip per platform from it (``blender_ext.py build --split-platforms``, through
 ``tools/build_extension.py``, which also validates every zip). Each zip's name, size and wheel
-count is printed. Exit status: 0 when every requested platform was built (or, without
+count is printed, and the staging copy removed. Exit status: 0 when every requested platform was built (or, without
 ``--strict``, at least one), 1 otherwise.
 """
 from __future__ import annotations
@@ -444,6 +444,8 @@ def build_dist(platforms=None, output_dir=None, cache_dir=None, requirements=REQ
         zips = tool.build(stage, output_dir, split_platforms=True)
     except tool.BuildError as e:
         raise DistError(str(e)) from e
+    finally:  # the staging copy is only the zip's input (a full copy where hard links fail)
+        shutil.rmtree(stage, ignore_errors=True)
     for z in zips:
         check_zip_wheels(z, pins[zip_platform(z)])
     return zips, skipped
