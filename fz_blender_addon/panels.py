@@ -14,6 +14,9 @@ from .preferences import get_preferences
 from .properties import scene_props
 
 CATEGORY = "FZ Fit"
+# fit flags shown as a warning, with what to tell the user
+WARNING_FLAGS = {"implausible": "body outside the human range: check this frame",
+                 "unsupported": "body floats above or has sunk into the scene: check this frame"}
 
 
 class _FZPanel:
@@ -181,11 +184,13 @@ class FZ_PT_body(_FZPanel, bpy.types.Panel):
             box.label(text=f"frame {frames[slot]}")
             flags = list(body.get("fz_flags", []))
             if slot < len(flags) and flags[slot]:
-                # a body outside the human range is a warning, the other flags are information
-                bad = "implausible" in flags[slot].split(",")
-                box.label(text=f"flags: {flags[slot]}", icon="ERROR" if bad else "INFO")
-                if bad:
-                    box.label(text="body outside the human range: check this frame")
+                # a body outside the human range or off its support is a warning, the other
+                # flags are information
+                names = flags[slot].split(",")
+                warnings = [text for flag, text in WARNING_FLAGS.items() if flag in names]
+                box.label(text=f"flags: {flags[slot]}", icon="ERROR" if warnings else "INFO")
+                for text in warnings:
+                    box.label(text=text)
         else:
             box.label(text="no fit at the current frame")
         col = layout.column(align=True)

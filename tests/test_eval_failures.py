@@ -33,13 +33,13 @@ def _row(method, jpe, status="ok", flags="", **kw):
 
 
 def test_failure_row_counts_failed_and_implausible():
-    rows = [_row("a", j) for j in (10.0, 20.0, 30.0)] + [_row("a", 300.0, flags="recovered;keypoints_mirrored")]
-    rows += [_row("a", 400.0, flags="implausible")]
+    rows = [_row("a", j) for j in (10.0, 20.0)] + [_row("a", 30.0, flags="unsupported")]
+    rows += [_row("a", 300.0, flags="recovered;keypoints_mirrored"), _row("a", 400.0, flags="implausible")]
     rows.append(_row("a", None, status="failed", flags="failed"))
     rows.append(_row("a", None, status="failed", flags="failed;implausible", has_gt=False))
     f = failure_row(rows)
     assert (f["frames"], f["fitted"], f["failed"], f["implausible"], f["scored"]) == (7, 5, 2, 2, 5)
-    assert f["recovered"] == 1 and f["mirrored"] == 1
+    assert f["recovered"] == 1 and f["mirrored"] == 1 and f["unsupported"] == 1
     assert f["jpe_median"] == pytest.approx(30.0) and f["jpe_over"] == pytest.approx(40.0)
     assert f["v2v_median"] == pytest.approx(60.0) and f["v2v_p90"] == pytest.approx(720.0)
     # 2 over 250 mm + 1 failed frame with ground truth, of 5 scored + 1
@@ -62,7 +62,7 @@ def test_failure_tables_by_group():
     assert float(by_type[("fz-tsv", "sofa")]["jpe_median"]) == pytest.approx(20.0)
     vis = [(r["method"], r["visibility_bin"]) for r in csv.DictReader(io.StringIO(t["failures_by_visibility"][1]))]
     assert vis == [("prox-d", "0-25"), ("prox-d", "75-100"), ("fz-tsv", "0-25"), ("fz-tsv", "75-100")]
-    assert "| fz-tsv | 5 | 0 | 0 | 0 | 0 | 152.00 | 30.00 | 360.00 | 40.00 | 40.00 |" in t["failures"][0]
+    assert "| fz-tsv | 5 | 0 | 0 | 0 | 0 | 0 | 152.00 | 30.00 | 360.00 | 40.00 | 40.00 |" in t["failures"][0]
 
 
 # -- the worst-frames page on a tiny synthetic set ----------------------------------------------

@@ -1,6 +1,7 @@
 """Plausible bodies only: ``core.fit.plausibility.check_body`` names what is outside the human
 range, and a fit whose every hypothesis ends outside it is written with the flag
-``implausible`` (never silently)."""
+``implausible`` (never silently); one whose every hypothesis floats above the scene or has
+sunk into it, with the flag ``unsupported``."""
 import dataclasses
 
 import numpy as np
@@ -89,3 +90,30 @@ def test_support_flags_floating_and_sunk_bodies():
     assert check_support(body + [0, 0, 0.2], None, cfg) == []
     off = PlausibilityConfig(max_float=0.0, max_sink=0.0)
     assert check_support(body + [0, 0, 0.2], floor, off) == [] and check_support(body - [0, 0, 0.5], floor, off) == []
+
+
+@pytest.mark.slow
+def test_a_body_above_a_sunken_floor_is_unsupported_not_implausible(anny_model, tmp_path):
+    """A person standing on the floor, fitted against the same room with its floor 30 cm lower:
+    every hypothesis floats, so the body is written with the flag ``unsupported`` and the
+    reason, and not ``implausible``: it is inside the human range."""
+    from core.data.types import Scene
+    from core.fit.fitting import fit_frame
+    from core.fit.scene_prep import prepare_scene
+    from core.synth import tiny_scenes as S
+
+    m = anny_model
+    cam = S.default_camera(distance=4.0)
+    scene = S.simple_scene(table=False)
+    frame, _gt = S.render_frame(m, S.standing_params(m), scene, cam, stride=6)
+    sunken = Scene(name="Sunken", vertices=scene.vertices - np.float32([0.0, 0.0, 0.3]), faces=scene.faces,
+                   cam2world=scene.cam2world, sdf=None, path=None)
+    prep = prepare_scene(sunken, camera=cam, sdf_dim=32, cache_dir=tmp_path, use_cache=False)
+    cfg = load_config("smplify-d", ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15",
+                                    "init.yaw_sweep_deg=90.0", 'init.legs=["straight"]', "init.keep=1"])
+    res = fit_frame(frame, prep, m, cfg)
+    assert res.status == "ok"
+    assert "unsupported" in res.flags and "implausible" not in res.flags, res.flags
+    assert res.diagnostics["support"]["gap_m"] > cfg.plausibility.max_float
+    assert any(r.startswith("floating") for r in res.diagnostics["plausibility"])
+    assert all(f["implausible"] for f in res.diagnostics["hypotheses"]["finished"])

@@ -31,7 +31,8 @@ TITLES = {"overall": "Overall", "by_scene_type": "By scene type", "by_visibility
           "failures_by_scene_type": "Failures by scene type", "failures_by_visibility": "Failures by visible part of the body"}
 FAILURES_NOTE = ("Means hide broken frames: the median, the 90th percentile (p90) and the share of fitted frames with "
                  "JPE over 250 mm show them. `failed`: frames without a fitted body; `implausible`: bodies flagged "
-                 "outside the human range; `recovered`: warm-started frames whose fit went wrong and was "
+                 "outside the human range; `unsupported`: bodies flagged floating above or sunk into the scene; "
+                 "`recovered`: warm-started frames whose fit went wrong and was "
                  "replaced by a fresh start's; `mirrored labels`: frames fitted to their keypoints with left and right "
                  "exchanged; the last share counts failed frames (with ground truth) as over 250 mm.")
 

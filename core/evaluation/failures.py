@@ -8,6 +8,8 @@ a few; these numbers tell the two apart. Distances in mm; shares in percent.
 * ``failed``: frames whose status is not ``ok`` (no body written).
 * ``implausible``: frames of any status whose flags hold ``implausible`` (a body outside the
   human range, written but marked).
+* ``unsupported``: frames whose flags hold ``unsupported`` (a body that floats above the scene
+  or has sunk into it, written but marked).
 * ``recovered``: warm-started frames whose fit went wrong and was replaced by a fresh start's
   (flag ``recovered``).
 * ``mirrored``: frames fitted to their keypoints with left and right exchanged (flag
@@ -22,7 +24,8 @@ import math
 import numpy as np
 
 FAIL_JPE_MM = 250.0
-FAILURE_COLS = [("frames", "frames"), ("failed", "failed"), ("implausible", "implausible"), ("recovered", "recovered"),
+FAILURE_COLS = [("frames", "frames"), ("failed", "failed"), ("implausible", "implausible"),
+                ("unsupported", "unsupported"), ("recovered", "recovered"),
                 ("mirrored", "mirrored labels"),
                 ("jpe", "JPE mean"), ("jpe_median", "JPE median"), ("jpe_p90", "JPE p90"),
                 ("jpe_over", f"JPE > {FAIL_JPE_MM:.0f} mm (%)"), ("broken", f"> {FAIL_JPE_MM:.0f} mm or failed (%)"),
@@ -76,6 +79,7 @@ def failure_row(rows: list[dict], threshold: float = FAIL_JPE_MM) -> dict:
     over_n = j["over_n"]
     return {"frames": len(rows), "fitted": len(ok), "failed": len(failed),
             "implausible": sum(1 for r in rows if has_flag(r, "implausible")),
+            "unsupported": sum(1 for r in rows if has_flag(r, "unsupported")),
             "recovered": sum(1 for r in rows if has_flag(r, "recovered")),
             "mirrored": sum(1 for r in rows if has_flag(r, "keypoints_mirrored")),
             "scored": j["n"], "jpe": j["mean"], "jpe_median": j["median"], "jpe_p90": j["p90"], "jpe_over": j["over"],

@@ -11,6 +11,8 @@ Flags (``FitResult.flags``): the frame's own (``no_keypoints``, ``empty_scan``, 
 depth only), ``diverged`` (a stage was stopped and its last good parameters kept),
 ``outside_scene`` (the body ended more than 1 m outside the scene bounds), ``implausible`` (no
 hypothesis ended inside the human range, ``plausibility.py``; the lowest-energy body is kept),
+``unsupported`` (no hypothesis rests on the scene: the written body floats above it or has sunk
+into it, ``plausibility.check_support``; a human-range body, so not ``implausible``),
 ``recovered`` (a warm-started fit went wrong and a fresh start replaced it), ``keypoints_mirrored``
 (the fit used the detected keypoints with left and right exchanged: the detector mirrored the
 person, ``keypoint_labels.py``), ``failed`` (nothing to
@@ -204,8 +206,10 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     lowest with mirrored labels (``_kept_starts``), run the whole schedule; the one
     with the lowest choice energy (the last stage's final energy, the method's whole energy less
     the terms of ``init.choose_without``; a mirrored one's divided by
-    ``init.mirror_energy_ratio``) among the plausible ones wins (``plausibility.py``).
-    No plausible one: the lowest, flagged ``implausible``. Returns the chosen params (``ctx``
+    ``init.mirror_energy_ratio``) among the plausible ones wins (``plausibility.py``: inside the
+    human range and resting on the scene). No plausible one: the lowest, flagged ``implausible``
+    when it is outside the human range and ``unsupported`` when it floats above or has sunk
+    into the scene. Returns the chosen params (``ctx``
     keeps the chosen start's labels); its stage records join ``stages_run``."""
     if not stage_list:
         return params
@@ -240,18 +244,22 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         with labels(ctx, mirrored):
             _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
         loss = _choice(records)
-        reasons = check_body(model, q, cfg.plausibility) + _support_reasons(ctx, model, q, cfg)
-        finals.append((loss, label, q, mirrored, records, fl, reasons))
+        range_reasons = check_body(model, q, cfg.plausibility)
+        support_reasons = _support_reasons(ctx, model, q, cfg)
+        finals.append((loss, label, q, mirrored, records, fl, range_reasons + support_reasons, bool(range_reasons),
+                       bool(support_reasons)))
     plausible = [f for f in finals if not f[6]]
     pool = plausible if plausible else finals
     # detected labels are the rule, mirrored ones the exception: their energy is weighed up
     best = min(pool, key=lambda f: f[0] / icfg.mirror_energy_ratio if f[3] else f[0])
-    loss, label, chosen, mirrored, records, fl, reasons = best
+    loss, label, chosen, mirrored, records, fl, reasons, out_of_range, unsupported = best
     set_labels(ctx, mirrored)   # the rest of the fit reads the chosen start's labels
     for f in fl:
         _add(flags, f)
-    if reasons:
+    if out_of_range:
         _add(flags, "implausible")
+    if unsupported:
+        _add(flags, "unsupported")
     stages_run.extend(records)
     diagnostics["hypotheses"] = {
         "raced": [{"start": r[1], "loss": r[0]} for r in raced],
@@ -337,7 +345,7 @@ def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, fl
         return params
     stages_run[:] = [s for s in stages_run if s["name"] == "init"] + cold_runs
     _add(flags, "recovered")
-    for f in ("implausible",):
+    for f in ("implausible", "unsupported"):
         if f in flags and f not in cold_flags:
             flags.remove(f)
     for f in cold_flags:

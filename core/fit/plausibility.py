@@ -13,8 +13,11 @@ metres, and no joint angle beyond its limit by more than ``limit_margin`` radian
 ``check_support`` adds the scene: people rest on something (a floor, a seat, a bed), so a body
 whose every vertex is more than ``max_float`` metres from the scene floats, and one with a vertex
 more than ``max_sink`` metres inside the scene has sunk into the furniture (the scene's signed
-distance field, negative inside). The synthetic ground-truth bodies are within 3 cm of their
-scene by the SDF grid (docs/method.md, section D: support).
+distance field, negative inside). Such a body is a human-range body that does not rest on the
+scene: a hypothesis that fails either check loses to one that passes both, and a written body
+that fails only this one is flagged ``unsupported``, not ``implausible``. The synthetic
+ground-truth bodies are within 3 cm of their scene by the SDF grid (docs/method.md, section D:
+support).
 """
 from __future__ import annotations
 
