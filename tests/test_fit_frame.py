@@ -213,9 +213,9 @@ def test_a_warm_frame_that_went_wrong_is_recovered_from_a_fresh_start(setup):
     from core.fit.init import turn_about
 
     m, scene, cam, prep, frame, gt = setup
-    # without the support check: after these few iterations the fresh fit's body can end right
-    # at its 5 cm floating limit, and which side of it depends on the CPU's rounding (then a
-    # plausible worse hypothesis wins, and loses to the warm fit); support has tests of its own
+    # without the support check: it is not what this test is about (support has tests of its
+    # own), and after these few iterations a fresh fit's body can end near a floating limit,
+    # where which side of it it ends depends on the CPU's rounding
     cfg = load_config("smplify-d", FAST + ['init.legs=["straight"]', "init.keep=1", "plausibility.max_float=0.0"])
     good = fit_frame(frame, prep, m, cfg)
     bad = good.torch_params()

@@ -85,7 +85,8 @@ def test_support_flags_floating_and_sunk_bodies():
     body[0, 2] = 0.003  # a heel 3 mm above the floor
     assert check_support(body, floor, cfg) == []
     assert support_distances(body + [0, 0, 0.2], floor) == pytest.approx((0.203, 0.0))
-    assert check_support(body + [0, 0, 0.2], floor, cfg) == ["floating: 20 cm from the nearest scene surface (> 5 cm)"]
+    assert check_support(body + [0, 0, 0.1], floor, cfg) == []   # within the 15 cm float bound
+    assert check_support(body + [0, 0, 0.2], floor, cfg) == ["floating: 20 cm from the nearest scene surface (> 15 cm)"]
     assert check_support(body - [0, 0, 0.153], floor, cfg) == ["sunk 15 cm into the scene (> 10 cm)"]
     assert check_support(body + [0, 0, 0.2], None, cfg) == []
     off = PlausibilityConfig(max_float=0.0, max_sink=0.0)
@@ -109,8 +110,10 @@ def test_a_body_above_a_sunken_floor_is_unsupported_not_implausible(anny_model, 
     sunken = Scene(name="Sunken", vertices=scene.vertices - np.float32([0.0, 0.0, 0.3]), faces=scene.faces,
                    cam2world=scene.cam2world, sdf=None, path=None)
     prep = prepare_scene(sunken, camera=cam, sdf_dim=32, cache_dir=tmp_path, use_cache=False)
+    # the SDF grid of this room (a floor slab and its 10 cm padding) reads at most 10 cm: a 5 cm bound
     cfg = load_config("smplify-d", ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15",
-                                    "init.yaw_sweep_deg=90.0", 'init.legs=["straight"]', "init.keep=1"])
+                                    "init.yaw_sweep_deg=90.0", 'init.legs=["straight"]', "init.keep=1",
+                                    "plausibility.max_float=0.05"])
     res = fit_frame(frame, prep, m, cfg)
     assert res.status == "ok"
     assert "unsupported" in res.flags and "implausible" not in res.flags, res.flags
