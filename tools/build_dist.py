@@ -24,9 +24,9 @@ Then a staging copy of the extension source is made in ``build/dist-stage/`` wit
 in its ``wheels/`` folder, the seed in ``anny_seed/``, and a manifest that lists the wheels (``wheels = [...]``) and the platforms
 built (``platforms = [...]``); the committed manifest is never changed. Blender's own tool
 builds one zip per platform from it (``blender_ext.py build --split-platforms``, through
-``tools/build_extension.py``, which also validates every zip). Each zip's name, size and wheel
-count is printed, and the staging copy removed. Exit status: 0 when every requested platform was built (or, without
-``--strict``, at least one), 1 otherwise.
+``tools/build_extension.py``, which also validates every zip), and the staging copy is removed.
+Each zip's name, size and wheel count is printed. Exit status: 0 when every requested platform
+was built (or, without ``--strict``, at least one), 1 otherwise.
 """
 from __future__ import annotations
 

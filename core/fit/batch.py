@@ -22,8 +22,8 @@ from .zone_schedule import PendingZone
 
 log = logging.getLogger(__name__)
 
-REPORTED_FLAGS = ("implausible", "unsupported", "diverged", "outside_scene", "no_2d", "no_depth", "no_keypoints", "empty_scan", "full_mask",
-                  "keypoints_mirrored")
+REPORTED_FLAGS = ("implausible", "unsupported", "diverged", "outside_scene", "no_2d", "no_depth", "no_keypoints",
+                  "empty_scan", "full_mask", "keypoints_mirrored")
 
 
 @dataclass

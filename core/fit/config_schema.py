@@ -130,8 +130,8 @@ class PlausibilityConfig:
     limit_margin: float = field(default=0.35, metadata=_range(0.0))          # radians past a joint limit
     # support (the scene's SDF): a body touches something (its nearest vertex within max_float
     # metres of the scene) and no vertex is deeper than max_sink metres inside it; 0: not checked.
-    # Well-fitted bodies float up to about 12 cm above a seat they are fitted onto: the float
-    # bound is above that, so it parts bodies that float from fits that are a little off
+    # The float bound sits above how far fits that are only a little off float over their seat
+    # (docs/method.md, section D: support)
     max_float: float = field(default=0.15, metadata=_range(0.0))
     max_sink: float = field(default=0.10, metadata=_range(0.0))
 
