@@ -1018,6 +1018,14 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
             bpy.context.view_layer.objects.active = body
             polls = {"body": bpy.types.FZ_PT_body.poll(bpy.context)}
             body_panel = recorder.record_panels(bpy, [bpy.types.FZ_PT_body])
+            # the warning flags as the panel shows them (the fit's own flags are put back)
+            kept_flags = list(body.get("fz_flags", []))
+            flag_labels = {}
+            for flag in ("implausible", "unsupported", "no_depth"):
+                body["fz_flags"] = [flag] * len(kept_flags)
+                flag_labels[flag] = [e["text"] for e in recorder.panel_items(
+                    recorder.record_panels(bpy, [bpy.types.FZ_PT_body]), "label")]
+            body["fz_flags"] = kept_flags
             bpy.context.view_layer.objects.active = body.parent
             polls["rig"] = bpy.types.FZ_PT_body.poll(bpy.context)
             bpy.context.view_layer.objects.active = bpy.data.objects.get(fixture.get("scene", "")) or \
@@ -1030,6 +1038,7 @@ def _child_fit(fixture_path: Path, work: Path, out: Path) -> None:  # noqa: C901
                 f"{d['idname']}: {d['error']}" for d in drawn if d["error"]]
             return {"call": res, "seconds": seconds, "before": before, "after": counts(), "body": f,
                     "panel_labels": [e["text"] for e in recorder.panel_items(body_panel, "label")],
+                    "panel_flag_labels": flag_labels,
                     "panel_polls": polls, "panel_operators": ops_ok, "panel_bad_props": bad_props}
 
         @step("fit_body")

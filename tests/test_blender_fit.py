@@ -164,6 +164,14 @@ def test_panel_follows_the_active_body(facts):
             "fz.export_result"} <= set(s["panel_operators"])
 
 
+def test_panel_warns_of_a_body_off_the_human_range_or_off_its_support(facts):
+    shown = facts["fit_sequence"]["panel_flag_labels"]
+    assert "body outside the human range: check this frame" in shown["implausible"]
+    assert "body floats above or has sunk into the scene: check this frame" in shown["unsupported"]
+    assert "flags: no_depth" in shown["no_depth"]
+    assert not any("check this frame" in t for t in shown["no_depth"])   # information, not a warning
+
+
 # -- fit body ------------------------------------------------------------------------------------------
 def test_fit_body_fits_the_current_frame(facts, fixture):
     f = facts["fit_body"]
