@@ -12,6 +12,10 @@ from core.fit.config import load_config
 from core.fit.config_schema import PlausibilityConfig
 from core.fit.plausibility import check_body, rest_height
 
+# few iterations, one leg template, one finished start: a fit of a tiny synthetic frame
+FAST = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.yaw_sweep_deg=90.0",
+        'init.legs=["straight"]', "init.keep=1"]
+
 
 def test_the_mean_body_is_plausible_and_each_way_out_is_named(anny_model):
     m = anny_model
@@ -48,9 +52,7 @@ def test_a_giant_scan_gives_an_implausible_body_with_the_flag(anny_model, tmp_pa
     scene = S.simple_scene(table=False)
     prep = prepare_scene(scene, camera=cam, sdf_dim=32, cache_dir=tmp_path, use_cache=False)
     frame, gt = S.render_frame(m, S.standing_params(m), scene, cam, stride=6)
-    fast = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.yaw_sweep_deg=90.0",
-            'init.legs=["straight"]', "init.keep=1"]
-    cfg = load_config("smplify-d", fast)
+    cfg = load_config("smplify-d", FAST)
     normal = fit_frame(frame, prep, m, cfg)
     assert normal.status == "ok" and "implausible" not in normal.flags, normal.diagnostics
 
@@ -111,9 +113,7 @@ def test_a_body_above_a_sunken_floor_is_unsupported_not_implausible(anny_model, 
                    cam2world=scene.cam2world, sdf=None, path=None)
     prep = prepare_scene(sunken, camera=cam, sdf_dim=32, cache_dir=tmp_path, use_cache=False)
     # the SDF grid of this room (a floor slab and its 10 cm padding) reads at most 10 cm: a 5 cm bound
-    cfg = load_config("smplify-d", ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15",
-                                    "init.yaw_sweep_deg=90.0", 'init.legs=["straight"]', "init.keep=1",
-                                    "plausibility.max_float=0.05"])
+    cfg = load_config("smplify-d", FAST + ["plausibility.max_float=0.05"])
     res = fit_frame(frame, prep, m, cfg)
     assert res.status == "ok"
     assert "unsupported" in res.flags and "implausible" not in res.flags, res.flags

@@ -244,15 +244,15 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         with labels(ctx, mirrored):
             _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
         loss = _choice(records)
-        range_reasons = check_body(model, q, cfg.plausibility)
-        support_reasons = _support_reasons(ctx, model, q, cfg)
-        finals.append((loss, label, q, mirrored, records, fl, range_reasons + support_reasons, bool(range_reasons),
-                       bool(support_reasons)))
-    plausible = [f for f in finals if not f[6]]
+        # the reasons it is outside the human range, and those it does not rest on the scene
+        finals.append((loss, label, q, mirrored, records, fl, check_body(model, q, cfg.plausibility),
+                       _support_reasons(ctx, model, q, cfg)))
+    plausible = [f for f in finals if not (f[6] or f[7])]
     pool = plausible if plausible else finals
     # detected labels are the rule, mirrored ones the exception: their energy is weighed up
     best = min(pool, key=lambda f: f[0] / icfg.mirror_energy_ratio if f[3] else f[0])
-    loss, label, chosen, mirrored, records, fl, reasons, out_of_range, unsupported = best
+    loss, label, chosen, mirrored, records, fl, out_of_range, unsupported = best
+    reasons = out_of_range + unsupported
     set_labels(ctx, mirrored)   # the rest of the fit reads the chosen start's labels
     for f in fl:
         _add(flags, f)
@@ -263,7 +263,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     stages_run.extend(records)
     diagnostics["hypotheses"] = {
         "raced": [{"start": r[1], "loss": r[0]} for r in raced],
-        "finished": [{"start": f[1], "loss": _choice(f[4], whole=True), "choice": f[0], "implausible": f[6],
+        "finished": [{"start": f[1], "loss": _choice(f[4], whole=True), "choice": f[0], "implausible": f[6] + f[7],
                       "mirrored": bool(f[3]), "stage_choices": {r["name"]: r["choice"] for r in f[4]}} for f in finals],
         "chosen": label}
     if reasons:
