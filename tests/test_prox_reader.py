@@ -315,6 +315,31 @@ def test_keypoint_tie_break_and_no_mask(tmp_path):
     assert read_openpose_json(path, pf.mask_bool_mirrored())["person_index"] == 1
 
 
+def test_a_hidden_person_whose_keypoints_miss_the_mask_beats_a_confident_one_off_it(tmp_path):
+    """Behind furniture only the hands and the top of the head show: the mask holds small bits
+    beside the wrists and above the eyes, and none of the person's keypoints lands on it."""
+    hidden = np.zeros((25, 3), np.float32)
+    hidden[:, :2] = [960.0, 500.0] + np.random.default_rng(0).uniform(-80, 80, (25, 2))
+    hidden[:, 2] = 0.3
+    names = {n: i for i, n in enumerate(("nose", "neck", "r_sh", "r_el", "r_wr", "l_sh", "l_el", "l_wr"))}
+    hidden[names["nose"], :2] = [960, 420]
+    hidden[names["r_wr"], :2] = [880, 470]
+    hidden[names["l_wr"], :2] = [1040, 470]
+    mask = np.zeros((1080, 1920), bool)
+    mask[380:400, 945:975] = True        # the top of the head, 20-40 px above the nose
+    mask[475:490, 860:875] = True        # the hands, just past the wrists
+    mask[475:490, 1045:1060] = True
+    assert not mask[np.round(hidden[:, 1]).astype(int), np.round(hidden[:, 0]).astype(int)].any()
+    poster = hidden.copy()
+    poster[:, 0] += 600
+    poster[:, 2] = 0.9
+    path = tmp_path / "k.json"
+    doc = [{"pose_keypoints_2d": p.ravel().tolist()} for p in (poster, hidden)]
+    pf.write_json(path, pf.keypoints_doc(doc))
+    assert read_openpose_json(path, mask)["person_index"] == 1
+    assert read_openpose_json(path)["person_index"] == 0   # without a mask: the most confident
+
+
 def test_zero_people_and_empty_mask(ds):
     f = ds.load_frame(pf.REC_GOOD, pf.GOOD_FRAMES[2])
     assert f.keypoints is None and f.hand_left is None and f.face is None and f.gender is None

@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from ..errors import InputFileError
@@ -19,6 +20,7 @@ BODY25_LIMBS = ((1, 8), (1, 2), (1, 5), (2, 3), (3, 4), (5, 6), (6, 7), (8, 9), 
                 (11, 22), (22, 23), (11, 24))
 MAX_KEYPOINT_BYTES = 16 * 1024 * 1024  # an OpenPose file of a crowd is a few hundred kB
 MIN_CONF = 0.1  # keypoints below this confidence do not count when picking a person
+MIN_REACH_PX = 30.0  # the least reach of a person's keypoints over the mask (``mask_cover``)
 _PARTS = {  # output name -> (OpenPose key, rows)
     "pose": ("pose_keypoints_2d", 25),
     "hand_left": ("hand_left_keypoints_2d", 21),
@@ -76,10 +78,43 @@ def mask_score(pose: np.ndarray, mask: np.ndarray | None) -> int:
     return int(np.count_nonzero(mask[xy[:, 1], xy[:, 0]]))
 
 
+def mask_cover(pose: np.ndarray, mask: np.ndarray | None, step: int = 4) -> int:
+    """How much of the (H, W) bool body mask a (25, 3) pose explains: the mask pixels (counted
+    on every ``step``-th row and column) within reach of its confident (> 0.1) keypoints and
+    the limbs between them. Reach: 15 % of the larger side of the keypoints' box, at least
+    ``MIN_REACH_PX``, so that the hand beyond a wrist and the top of a head above the eyes count.
+
+    A person hidden behind furniture shows a few bits (hands, the top of the head) that few of
+    its keypoints land on, and an eroded mask loses those too; the bits still lie near its
+    keypoints, and far from those of a person (a poster, a reflection) off the mask."""
+    if mask is None:
+        return 0
+    conf = pose[:, 2] > MIN_CONF
+    if not conf.any():
+        return 0
+    small = np.ascontiguousarray(mask[::step, ::step]).astype(np.uint8)
+    xy = pose[conf, :2].astype(np.float64)
+    reach = max(0.15 * float(np.ptp(xy, axis=0).max()), MIN_REACH_PX) / step
+    canvas = np.zeros_like(small)
+    centres = np.round(pose[:, :2] / step).astype(np.int64)
+    # cv2 draws with int pixel coordinates; far-off keypoints are clipped by cv2 itself
+    centres = np.clip(centres, -(1 << 20), 1 << 20)
+    radius = max(1, int(round(reach)))
+    for i in np.flatnonzero(conf):
+        cv2.circle(canvas, (int(centres[i, 0]), int(centres[i, 1])), radius, 1, -1)
+    for a, b in BODY25_LIMBS:
+        if conf[a] and conf[b]:
+            cv2.line(canvas, tuple(int(c) for c in centres[a]), tuple(int(c) for c in centres[b]), 1, 2 * radius)
+    return int(np.count_nonzero(canvas & small))
+
+
 def pick_person(people: list[dict], mask: np.ndarray | None) -> int:
-    """Index of the person with the most confident keypoints on the mask; ties go to the
-    highest mean pose confidence (the first such person if still tied)."""
-    keys = [(mask_score(p["pose"], mask), float(p["pose"][:, 2].mean())) for p in people]
+    """Index of the person who explains most of the body mask (``mask_cover``); ties (no mask,
+    or a mask none of them is near) go to the most confident keypoints on the mask
+    (``mask_score``), then to the highest mean pose confidence (the first such person if
+    still tied)."""
+    keys = [(mask_cover(p["pose"], mask), mask_score(p["pose"], mask), float(p["pose"][:, 2].mean()))
+            for p in people]
     return max(range(len(people)), key=lambda i: keys[i])
 
 
