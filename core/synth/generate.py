@@ -264,6 +264,9 @@ def _write_recording(out, config, model, rig, spec, support, cam, view, target, 
 
     rows = []
     rdir = out / "recordings" / rec
+    # the detector's rarer failures draw from a stream of their own: the rest of the set stays
+    # what it was before they were added
+    det_rng = np.random.default_rng([config.seed, rec_idx, 1])
     for i, (p, o) in enumerate(frames):
         fname = frame_name(i)
         v = o.vertices[0].numpy().astype(np.float64)
@@ -271,19 +274,23 @@ def _write_recording(out, config, model, rig, spec, support, cam, view, target, 
                                   config.depth_noise, config.mask_noise, caches=caches)
         kp, occluded = detections.openpose_keypoints(o.body25[0].numpy().astype(np.float64), scene_caster, cam2world,
                                                     rig.K_color, rng, config.keypoint_noise, back_view=(view == "back"))
+        layout, _ = detections.project(o.body25[0].numpy().astype(np.float64), cam2world, rig.K_color)
+        people, errors = detections.detector_errors(kp, layout, img["mask"], det_rng, config.keypoint_noise,
+                                                    back_view=(view == "back"))
         ratio = detections.visible_ratio(v, faces, spec.vertices, spec.faces, cam, in_depth_view)
         depth_raw = np.clip(np.round(img["depth_m"] * 8000.0), 0, 65535).astype(np.uint16)
         mask_png = np.where(img["mask"], 0, 255).astype(np.uint8)
         atomic_write_bytes(rdir / "Color" / f"{fname}.jpg", encode_jpg(cv2.flip(cv2.cvtColor(img["color"], cv2.COLOR_RGB2BGR), 1), 92))
         atomic_write_bytes(rdir / "Depth" / f"{fname}.png", encode_png(cv2.flip(depth_raw, 1)))
         atomic_write_bytes(rdir / "BodyIndexColor" / f"{fname}.png", encode_png(cv2.flip(mask_png, 1)))
-        atomic_write_json(out / "keypoints" / rec / f"{fname}_keypoints.json", detections.openpose_json(kp))
+        atomic_write_json(out / "keypoints" / rec / f"{fname}_keypoints.json", detections.openpose_json(people))
         gt = {k: p[k][0].numpy() for k in ("global_orient", "transl", "body_pose", "betas")}
         gt.update(vertices_world=v.astype(np.float32), joints_world=o.joints[0].numpy(),
                   body25_world=o.body25[0].numpy(), keypoints_occluded=occluded,
                   visible_ratio=np.float32(ratio), scene_type=np.array(spec.scene_type),
                   body_model=np.array(model.name), topology=np.array(getattr(model, "topology", "")),
-                  support=np.array(support.kind), view=np.array(view), mask_true=np.packbits(img["mask_true"]))
+                  support=np.array(support.kind), view=np.array(view), mask_true=np.packbits(img["mask_true"]),
+                  limb_swap=np.array(errors["limb_swap"]), second_person=np.bool_(errors["second_person"]))
         atomic_write_bytes(out / "ground_truth" / rec / f"{fname}.npz", _npz(**gt))
         if config.previews:
             atomic_write_bytes(out / "previews" / rec / f"{fname}.png", encode_png(_preview(img["color"], kp, img["depth_m"], img["mask"])))
