@@ -1,12 +1,20 @@
 """Mirrored keypoint labels (``core/fit/keypoint_labels.py``): the table, the warm frame's choice,
 and a back view whose detector exchanged left and right, fitted with and without the mirrored
-starts (known answer: the true heading)."""
+starts (known answer: the true heading); one limb pair swapped alone, in a warm frame and in the
+cold frame before it (known answer: the true body)."""
 import numpy as np
 import pytest
 import torch
 
 from core.body.base import BODY25_MIRROR, BODY25_NAMES
-from core.fit.keypoint_labels import keypoint_error_px, mirror_keypoints, previous_body_prefers_mirrored
+from core.fit.keypoint_labels import (
+    LIMBS,
+    keypoint_error_px,
+    limbs_to_swap,
+    mirror_keypoints,
+    previous_body_prefers_mirrored,
+    swap_limbs,
+)
 
 
 def test_the_mirror_table_exchanges_left_and_right_and_keeps_the_midline():
@@ -48,6 +56,39 @@ def test_a_warm_frame_mirrors_the_labels_only_when_the_previous_body_says_so():
     few[2:, 2] = 0.0
     assert keypoint_error_px(prev, few) == float("inf")
     assert not previous_body_prefers_mirrored(prev, mirror_keypoints(few), 0.6)
+
+
+def test_a_limb_swap_exchanges_that_pair_alone_and_twice_is_none():
+    kp = torch.rand(25, 3)
+    for limb, parts in LIMBS.items():
+        out = swap_limbs(kp, [limb])
+        moved = {BODY25_NAMES[i] for i in torch.nonzero((out != kp).any(1)).reshape(-1).tolist()}
+        assert moved == {f"{side}_{p}" for p in parts for side in ("left", "right")}
+        assert torch.equal(swap_limbs(out, [limb]), kp)
+    # both limb pairs exchanged, then the whole body mirrored: only the torso's pairs stay exchanged
+    torso = mirror_keypoints(swap_limbs(kp, list(LIMBS)))
+    moved = {BODY25_NAMES[i].split("_", 1)[1] for i in torch.nonzero((torso != kp).any(1)).reshape(-1).tolist()}
+    assert moved == {"shoulder", "hip", "eye", "ear"}
+
+
+def test_a_warm_frame_doubts_a_limb_pair_only_when_the_previous_body_says_so():
+    prev = _front_view_px()
+    conf = torch.full((25, 1), 0.9)
+    as_seen = torch.cat([prev + 3.0, conf], 1)
+    assert limbs_to_swap(prev, as_seen, 0.6) == ()
+    assert limbs_to_swap(prev, swap_limbs(as_seen, ["legs"]), 0.6) == ("legs",)
+    assert limbs_to_swap(prev, swap_limbs(as_seen, ["arms", "legs"]), 0.6) == ("arms", "legs")
+    # the whole body mirrored: both limb pairs read exchanged (the whole-body test comes first)
+    assert limbs_to_swap(prev, mirror_keypoints(as_seen), 0.6) == ("arms", "legs")
+    # a side view: the legs overlap in 2D, so neither labelling is clearly better
+    side = prev.clone()
+    side[:, 0] = 500.0
+    assert limbs_to_swap(side, swap_limbs(torch.cat([side + 3.0, conf], 1), ["legs"]), 0.6) == ()
+    # one confident keypoint of the pair: no evidence, no doubt
+    weak = swap_limbs(as_seen, ["arms"])
+    for name in ("left_elbow", "right_elbow", "left_wrist"):
+        weak[BODY25_NAMES.index(name), 2] = 0.0
+    assert limbs_to_swap(prev, weak, 0.6) == ()
 
 
 def test_the_best_mirrored_start_is_fitted_in_full_beside_the_detected_ones():
@@ -148,6 +189,44 @@ def test_a_warm_frame_takes_the_labels_of_the_previous_fit(anny_model, room):
                           init=first.torch_params())
     assert "keypoints_mirrored" not in believing.flags
     assert v2v(believing.vertices, gt["vertices_world"]) > v2v(nxt.vertices, gt["vertices_world"]) + 20.0
+
+
+@pytest.mark.slow
+def test_a_warm_frame_with_the_legs_swapped_alone_is_fitted_to_them_exchanged_back(anny_model, room):
+    """A front view with the left knee raised, fitted cold; the next frame's detector exchanged
+    the legs alone. Warm-started, the previous body doubts the legs, both labellings run, and the
+    frame is fitted to the legs exchanged back (flag ``limbs_swapped``), landing near the first
+    fit; with ``warm_start.limb_ratio = 0`` it believes them and ends further off. The frame after
+    it, labelled right again, keeps its labels."""
+    import dataclasses
+
+    from core.fit.config import load_config
+    from core.fit.fitting import fit_frame
+    from core.metrics import v2v
+
+    m, prep = anny_model, room[2]
+    frame, gt = _render(m, room, {"left_hip": [-1.2, 0.0, 0.0], "left_knee": [1.2, 0.0, 0.0]})
+    fast = ["optim.max_iter=8", "optim.max_outer=2", "init.max_iter=15", "init.yaw_sweep_deg=90.0",
+            "init.always_flip=false", "init.mirror_labels=false", 'warm_start.stages=["contact"]']
+    cfg = load_config("ours", fast)
+    first = fit_frame(frame, prep, m, cfg)
+    assert "limbs_swapped" not in first.flags
+    swapped = dataclasses.replace(frame, index=frame.index + 1, keypoints=swap_limbs(torch.as_tensor(frame.keypoints), ["legs"]).numpy())
+    nxt = fit_frame(swapped, prep, m, cfg, init=first.torch_params())
+    assert nxt.timings.get("warm_start") and "limbs_swapped" in nxt.flags
+    assert nxt.diagnostics["limb_labels"]["exchanged"] == ["legs"]
+    err = {"first": v2v(first.vertices, gt["vertices_world"]), "next": v2v(nxt.vertices, gt["vertices_world"])}
+    believing = fit_frame(swapped, prep, m, load_config("ours", fast + ["warm_start.limb_ratio=0"]),
+                          init=first.torch_params())
+    err["believing"] = v2v(believing.vertices, gt["vertices_world"])
+    print("V2V mm:", {k: round(v, 1) for k, v in err.items()})
+    assert "limbs_swapped" not in believing.flags and "limb_labels" not in believing.diagnostics
+    assert err["next"] < err["first"] + 10.0
+    assert err["believing"] > err["next"] + 20.0
+    right_again = dataclasses.replace(frame, index=frame.index + 2)
+    after = fit_frame(right_again, prep, m, cfg, init=nxt.torch_params())
+    assert "limbs_swapped" not in after.flags
+    assert v2v(after.vertices, gt["vertices_world"]) < err["first"] + 10.0
 
 
 def test_a_turned_view_with_mirrored_detections_gets_a_kabsch_start_from_the_mirrored_labels(anny_model, room):

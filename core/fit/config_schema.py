@@ -244,6 +244,9 @@ class WarmStartConfig:
     # a warm frame's keypoints are mirrored when the previous fit's body matches them mirrored
     # with less than this fraction of the error as detected (0: never)
     mirror_ratio: float = field(default=0.6, metadata=_range(0.0, 1.0))
+    # and a limb pair of its keypoints (the arms, the legs) is exchanged on its own when the
+    # previous body matches that pair exchanged with less than this fraction of the error (0: never)
+    limb_ratio: float = field(default=0.6, metadata=_range(0.0, 1.0))
 
 
 @dataclass

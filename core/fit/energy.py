@@ -69,10 +69,11 @@ class FrameContext:
     scan_lost: LostCells | None = None
     shape_gain: float = 1.0   # the shape prior's weight factor from the evidence (``shape_gain``)
     s2m_sigma: float = 0.2    # metres: the scan -> mesh term's scale (``scan_scale``)
-    # the keypoints as detected, and whether ``keypoints`` holds them with left and right
-    # exchanged (``keypoint_labels.py``)
+    # the keypoints as detected, whether ``keypoints`` holds them with left and right
+    # exchanged, and the limb pairs exchanged on top (``keypoint_labels.py``)
     keypoints_detected: torch.Tensor | None = None
     labels_mirrored: bool = False
+    limb_swaps: tuple = ()
 
 
 def scan_scale(scan: np.ndarray, camera, cfg: MethodConfig) -> float:

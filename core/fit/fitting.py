@@ -15,7 +15,9 @@ hypothesis ended inside the human range, ``plausibility.py``; the lowest-energy 
 into it, ``plausibility.check_support``; a human-range body, so not ``implausible``),
 ``recovered`` (a warm-started fit went wrong and a fresh start replaced it), ``keypoints_mirrored``
 (the fit used the detected keypoints with left and right exchanged: the detector mirrored the
-person, ``keypoint_labels.py``), ``failed`` (nothing to
+person, ``keypoint_labels.py``), ``limbs_swapped`` (a warm frame exchanged the labels of one limb
+pair, the arms or the legs: the previous fit's body agreed with them exchanged, and so did the
+frame's own energy; ``diagnostics['limb_labels']``), ``failed`` (nothing to
 fit: no keypoints and no scan; the result holds the initial body and must not be trusted).
 """
 from __future__ import annotations
@@ -33,7 +35,7 @@ from ..threads import torch_threads
 from . import init as fit_init
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
-from .keypoint_labels import keypoint_error_px, labels, previous_body_prefers_mirrored, set_labels
+from .keypoint_labels import keypoint_error_px, labels, limbs_to_swap, previous_body_prefers_mirrored, set_labels
 from .optimizer import run_stage
 from .plausibility import check_body, check_support, support_distances
 from .zone_schedule import PendingZone, ZoneSchedule
@@ -283,6 +285,36 @@ def _kept_starts(raced: list, keep: int) -> list:
     return detected + mirrored[:1] if detected else mirrored[:keep]
 
 
+def _fit_both_limb_labels(ctx, model, cfg: MethodConfig, stage_list, params, swaps: tuple, zones, flags,
+                          timings, stages_run, diagnostics) -> dict:
+    """A warm frame whose previous body matches the limb pairs ``swaps`` clearly better exchanged
+    (``keypoint_labels.limbs_to_swap``): the warm schedule runs from ``params`` with the limbs as
+    labelled and with them exchanged, and the lower choice energy (``_stage_record``) wins.
+    Either frame may hold the detector's swap: exchanging on the previous body's word alone would
+    hand a swap that a cold frame was fitted to on to every later frame. ``ctx.limb_swaps`` ends
+    as the winner's; ``diagnostics['limb_labels']`` says what happened."""
+    runs = []
+    for limbs in ((), tuple(swaps)):
+        ctx.limb_swaps = limbs
+        set_labels(ctx, ctx.labels_mirrored)
+        fl: list = list(flags)
+        records: list = []
+        diag: dict = {}
+        q = {k: v.detach().clone() for k, v in params.items()}
+        q = _fit_hypotheses(ctx, model, cfg, stage_list, q, [], zones, True, fl, timings, records, diag)
+        runs.append((_choice(records), limbs, q, fl, records, diag))
+    best = min(runs, key=lambda r: r[0])
+    _loss, limbs, chosen, fl, records, diag = best
+    ctx.limb_swaps = limbs
+    set_labels(ctx, ctx.labels_mirrored)
+    flags[:] = fl
+    stages_run.extend(records)
+    diagnostics.update(diag)
+    diagnostics["limb_labels"] = {"exchanged": list(swaps), "as_labelled": runs[0][0], "limbs_exchanged": runs[1][0],
+                                  "chosen": "limbs exchanged" if limbs else "as labelled"}
+    return chosen
+
+
 def _support_reasons(ctx, model, params: dict, cfg: MethodConfig) -> list[str]:
     """``plausibility.check_support`` of the body ``params`` against the frame's scene."""
     sdf = getattr(ctx.prep, "sdf", None)
@@ -427,12 +459,18 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
             timings["stages"]["init"] = time.perf_counter() - t0
             stages_run.append({"name": "init", **{k: v for k, v in info.items() if k != "target"}})
         warm = init is not None and "warm_start" in timings
-        if warm and cfg.warm_start.mirror_ratio > 0 and ctx.keypoints_detected is not None:
-            # a warm frame takes the labels that agree with the previous fit (keypoint_labels.py)
+        limb_doubt: tuple = ()
+        wcfg = cfg.warm_start
+        if warm and ctx.keypoints_detected is not None and (wcfg.mirror_ratio > 0 or wcfg.limb_ratio > 0):
+            # a warm frame takes the labels that agree with the previous fit, and doubts the limb
+            # pairs that agree with it exchanged (keypoint_labels.py)
             with torch.no_grad():
                 previous_px = ctx.camera.project(model(**params).body25[0])
-            if previous_body_prefers_mirrored(previous_px, ctx.keypoints_detected, cfg.warm_start.mirror_ratio):
+            if wcfg.mirror_ratio > 0 and previous_body_prefers_mirrored(previous_px, ctx.keypoints_detected,
+                                                                        wcfg.mirror_ratio):
                 set_labels(ctx, True)
+            if wcfg.limb_ratio > 0 and ctx.keypoints is not None:
+                limb_doubt = limbs_to_swap(previous_px, ctx.keypoints, wcfg.limb_ratio)
         stage_list = cfg.stage_list(warm)
         uses_zone = any(_weights_fz(st) for st in cfg.stages.values())
         provider = freezone_provider or (make_provider(cfg.freezone) if uses_zone else None)
@@ -443,8 +481,12 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
             zones.start_first(start.joints[0, 0].numpy(), start.vertices[0])
         candidates = stages_run[-1].pop("candidates", []) if stages_run and stages_run[-1]["name"] == "init" else []
         try:
-            params = _fit_hypotheses(ctx, model, cfg, stage_list, params, candidates, zones, warm, flags,
-                                     timings, stages_run, diagnostics)
+            if limb_doubt:
+                params = _fit_both_limb_labels(ctx, model, cfg, stage_list, params, limb_doubt, zones, flags,
+                                               timings, stages_run, diagnostics)
+            else:
+                params = _fit_hypotheses(ctx, model, cfg, stage_list, params, candidates, zones, warm, flags,
+                                         timings, stages_run, diagnostics)
             if warm and cfg.recovery.use and stage_list:
                 params = _recover(ctx, frame, model, cfg, base, params, init, zones, flags, timings,
                                   stages_run, diagnostics)
@@ -477,6 +519,8 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
                 diagnostics["support"] = {"gap_m": round(gap, 4), "sink_m": round(sink, 4)}
     if ctx.labels_mirrored:
         _add(flags, "keypoints_mirrored")
+    if ctx.limb_swaps:
+        _add(flags, "limbs_swapped")
     timings["total"] = time.perf_counter() - t_start
     result.timings = timings
     result.diagnostics = {"scan_clean": ctx.scan_report, **diagnostics}

@@ -6,9 +6,15 @@ keypoints then look like a body facing the camera, and a fit that trusts them tu
 the keypoints with left and right exchanged ("mirrored labels"), and the method's whole energy
 chooses; a warm frame takes the labels that agree with the previous fit's body.
 
+A detector also swaps one limb pair alone (the two legs, or the two arms) while the rest of
+the person keeps its labels. A warm frame therefore also asks, limb pair by limb pair, whether
+the previous fit's body matches that pair clearly better exchanged (``limbs_to_swap``), and
+exchanges those pairs on top of the labelling (``FrameContext.limb_swaps``).
+
 The frame context holds the keypoints as detected (``FrameContext.keypoints_detected``) and the
 ones the terms read (``FrameContext.keypoints``: those, or them mirrored, as
-``FrameContext.labels_mirrored`` says). Keypoints are (25, 3) (x, y, confidence), colour pixels.
+``FrameContext.labels_mirrored`` says, with the pairs of ``FrameContext.limb_swaps`` exchanged).
+Keypoints are (25, 3) (x, y, confidence), colour pixels.
 """
 from __future__ import annotations
 
@@ -16,7 +22,10 @@ from contextlib import contextmanager
 
 import torch
 
-from ..body.base import BODY25_MIRROR
+from ..body.base import BODY25_MIRROR, BODY25_NAMES
+
+# The limb pairs a detector swaps on their own: the arms below the shoulders, the legs below the hips.
+LIMBS = {"arms": ("elbow", "wrist"), "legs": ("knee", "ankle", "big_toe", "small_toe", "heel")}
 
 
 def mirror_keypoints(keypoints: torch.Tensor) -> torch.Tensor:
@@ -24,12 +33,30 @@ def mirror_keypoints(keypoints: torch.Tensor) -> torch.Tensor:
     return keypoints[BODY25_MIRROR].clone()
 
 
+def limb_index(limb: str) -> tuple[list[int], list[int]]:
+    """The BODY_25 indices of a limb pair (``LIMBS``): (left ones, right ones), part by part."""
+    return ([BODY25_NAMES.index(f"left_{p}") for p in LIMBS[limb]],
+            [BODY25_NAMES.index(f"right_{p}") for p in LIMBS[limb]])
+
+
+def swap_limbs(keypoints: torch.Tensor, limbs) -> torch.Tensor:
+    """(25, 3) keypoints with the left and right labels of each limb pair in ``limbs`` exchanged."""
+    idx = list(range(len(BODY25_NAMES)))
+    for limb in limbs:
+        left, right = limb_index(limb)
+        for a, b in zip(left, right):
+            idx[a], idx[b] = b, a
+    return keypoints[idx].clone()
+
+
 def set_labels(ctx, mirrored: bool) -> None:
-    """Make ``ctx.keypoints`` the detected keypoints (``mirrored`` False) or them mirrored."""
+    """Make ``ctx.keypoints`` the detected keypoints (``mirrored`` False) or them mirrored, with
+    the limb pairs of ``ctx.limb_swaps`` exchanged on top."""
     detected = ctx.keypoints_detected
     if detected is None:
         return
-    ctx.keypoints = mirror_keypoints(detected) if mirrored else detected
+    kp = mirror_keypoints(detected) if mirrored else detected
+    ctx.keypoints = swap_limbs(kp, ctx.limb_swaps) if ctx.limb_swaps else kp
     ctx.labels_mirrored = bool(mirrored)
 
 
@@ -62,3 +89,24 @@ def previous_body_prefers_mirrored(pred_px: torch.Tensor, detected: torch.Tensor
     as_detected = keypoint_error_px(pred_px, detected)
     mirrored = keypoint_error_px(pred_px, mirror_keypoints(detected))
     return bool(mirrored < ratio * as_detected)
+
+
+def limbs_to_swap(pred_px: torch.Tensor, keypoints: torch.Tensor, ratio: float, min_conf: float = 0.3) -> tuple[str, ...]:
+    """The limb pairs (``LIMBS``) whose ``keypoints`` (25, 3) the previous fit's body, projected
+    (``pred_px`` (25, 2)), matches clearly better exchanged: the mean error of the pair's
+    confident keypoints (at least two) is below ``ratio`` times their error as labelled. A limb
+    pair that overlaps in 2D (the legs of a side view) keeps its labels."""
+    out = []
+    for limb in LIMBS:
+        left, right = limb_index(limb)
+        idx = torch.as_tensor(left + right)
+        swapped = torch.as_tensor(right + left)
+        ok = keypoints[idx, 2] >= min_conf
+        ok_swapped = keypoints[swapped, 2] >= min_conf
+        if int(ok.sum()) < 2 or int(ok_swapped.sum()) < 2:
+            continue
+        as_labelled = (pred_px[idx][ok] - keypoints[idx][ok, :2]).norm(dim=-1).mean()
+        exchanged = (pred_px[idx][ok_swapped] - keypoints[swapped][ok_swapped, :2]).norm(dim=-1).mean()
+        if float(exchanged) < ratio * float(as_labelled):
+            out.append(limb)
+    return tuple(out)
