@@ -130,6 +130,36 @@ def _render(model, room, joints, orient=None):
     return frame, {**gt, "params": params}
 
 
+def test_a_warm_frame_takes_the_ambiguous_person_its_previous_body_agrees_with(anny_model, room):
+    """An empty mask cannot tell a hidden person from a confident one off the body (a poster):
+    the reader keeps the confident pick and the other pose; warm-started from a body where the
+    person is, the fit takes that person's keypoints (and drops the hands of the first pick)."""
+    import dataclasses
+
+    from core.fit.fitting import _person_of_previous_fit
+
+    m, prep = anny_model, room[2]
+    frame, gt = _render(m, room, {})
+    person = np.asarray(frame.keypoints, np.float32).copy()
+    person[:, 2] = np.where(person[:, 2] > 0, 0.3, 0.0)
+    poster = person.copy()
+    poster[:, 0] += 500.0
+    poster[:, 2] = np.where(person[:, 2] > 0, 0.9, 0.0)
+    hand = np.ones((21, 3), np.float32)
+    ambiguous = dataclasses.replace(frame, keypoints=poster, other_poses=[person], hand_left=hand,
+                                    flags=["multiple_people", "ambiguous_person"])
+    previous = {k: v.numpy() for k, v in gt["params"].items()}
+    chosen, switched = _person_of_previous_fit(ambiguous, prep, m, previous)
+    assert switched
+    np.testing.assert_array_equal(chosen.keypoints, person)
+    np.testing.assert_array_equal(chosen.other_poses[0], poster)
+    assert chosen.hand_left is None
+    # the pick already the person the previous body agrees with: it stays; a cold frame: it stays
+    at_poster = dataclasses.replace(ambiguous, keypoints=person, other_poses=[poster])
+    assert not _person_of_previous_fit(at_poster, prep, m, previous)[1]
+    assert not _person_of_previous_fit(ambiguous, prep, m, None)[1]
+
+
 @pytest.mark.slow
 def test_a_back_view_with_mirrored_detections_is_fitted_facing_away(anny_model, room):
     import dataclasses

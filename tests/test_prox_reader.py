@@ -340,6 +340,22 @@ def test_a_hidden_person_whose_keypoints_miss_the_mask_beats_a_confident_one_off
     assert read_openpose_json(path)["person_index"] == 0   # without a mask: the most confident
 
 
+def test_people_the_mask_cannot_tell_apart_are_kept_for_the_fit(tmp_path):
+    path = tmp_path / "k.json"
+    c = pf.mask_center()
+    hidden, poster = pf.person(c, 0.3), pf.person(pf.OFF_MASK_XY, 0.9)
+    pf.write_json(path, pf.keypoints_doc([hidden, poster]))
+    empty = np.zeros((1080, 1920), bool)
+    got = read_openpose_json(path, empty)
+    assert got["person_index"] == 1 and "ambiguous_person" in got["flags"]
+    assert len(got["others"]) == 1
+    np.testing.assert_array_equal(got["others"][0].ravel(), np.asarray(hidden["pose_keypoints_2d"], np.float32))
+    # the mask tells them apart: nobody else is kept
+    told = read_openpose_json(path, pf.mask_bool_mirrored())
+    assert told["person_index"] == 0 and told["others"] == [] and "ambiguous_person" not in told["flags"]
+    assert "multiple_people" in told["flags"]
+
+
 def test_zero_people_and_empty_mask(ds):
     f = ds.load_frame(pf.REC_GOOD, pf.GOOD_FRAMES[2])
     assert f.keypoints is None and f.hand_left is None and f.face is None and f.gender is None

@@ -101,11 +101,16 @@ def mask_cover(pose: np.ndarray, mask: np.ndarray | None, step: int = 4) -> int:
     centres = np.clip(centres, -(1 << 20), 1 << 20)
     radius = max(1, int(round(reach)))
     for i in np.flatnonzero(conf):
-        cv2.circle(canvas, (int(centres[i, 0]), int(centres[i, 1])), radius, 1, -1)
+        cv2.circle(canvas, (int(centres[i, 0]), int(centres[i, 1])), radius, (1,), -1)
     for a, b in BODY25_LIMBS:
         if conf[a] and conf[b]:
-            cv2.line(canvas, tuple(int(c) for c in centres[a]), tuple(int(c) for c in centres[b]), 1, 2 * radius)
+            cv2.line(canvas, tuple(int(c) for c in centres[a]), tuple(int(c) for c in centres[b]), (1,), 2 * radius)
     return int(np.count_nonzero(canvas & small))
+
+
+def _pick_keys(people: list[dict], mask: np.ndarray | None) -> list[tuple[int, int]]:
+    """Per person, what the mask says of it: (``mask_cover``, ``mask_score``)."""
+    return [(mask_cover(p["pose"], mask), mask_score(p["pose"], mask)) for p in people]
 
 
 def pick_person(people: list[dict], mask: np.ndarray | None) -> int:
@@ -113,8 +118,7 @@ def pick_person(people: list[dict], mask: np.ndarray | None) -> int:
     or a mask none of them is near) go to the most confident keypoints on the mask
     (``mask_score``), then to the highest mean pose confidence (the first such person if
     still tied)."""
-    keys = [(mask_cover(p["pose"], mask), mask_score(p["pose"], mask), float(p["pose"][:, 2].mean()))
-            for p in people]
+    keys = [(*k, float(p["pose"][:, 2].mean())) for k, p in zip(_pick_keys(people, mask), people)]
     return max(range(len(people)), key=lambda i: keys[i])
 
 
@@ -125,8 +129,12 @@ def read_openpose_json(path, mask: np.ndarray | None = None) -> dict:
     people; without it the most confident person is taken.
     Returns ``{"pose": (25, 3) float32 | None, "hand_left": (21, 3) | None,
     "hand_right": (21, 3) | None, "face": (70, 3) | None, "gender": str | None,
-    "num_people": int, "person_index": int | None, "flags": list[str]}``;
-    flags hold ``no_keypoints`` (nobody detected) or ``multiple_people``.
+    "num_people": int, "person_index": int | None, "others": list of (25, 3) float32,
+    "flags": list[str]}``. ``others``: the poses of the people the mask could not tell from the
+    one picked (the same ``mask_cover`` and ``mask_score``: the pick fell to confidence), which a
+    fit may weigh against what it knows (``fitting.py``: a warm frame's previous body).
+    Flags hold ``no_keypoints`` (nobody detected), ``multiple_people`` and, with ``others``,
+    ``ambiguous_person``.
     Raises ``InputFileError`` naming the file when it is missing, malformed, larger than 16 MB,
     nested more than 32 levels deep or holds an integer of more than 40 digits.
     """
@@ -136,13 +144,19 @@ def read_openpose_json(path, mask: np.ndarray | None = None) -> dict:
         raise InputFileError(path, "not an OpenPose keypoint file (no 'people' list)")
     people = [_parse_person(p, path, i) for i, p in enumerate(data["people"])]
     result: dict[str, Any] = {name: None for name in _PARTS}
-    result.update(gender=None, num_people=len(people), person_index=None, flags=[])
+    result.update(gender=None, num_people=len(people), person_index=None, others=[], flags=[])
     if not people:
         result["flags"].append("no_keypoints")
         return result
     if len(people) > 1:
         result["flags"].append("multiple_people")
-    best = pick_person(people, None if mask is None else np.asarray(mask, dtype=bool))
+    mask = None if mask is None else np.asarray(mask, dtype=bool)
+    best = pick_person(people, mask)
     result.update(people[best])
     result["person_index"] = best
+    if len(people) > 1:
+        keys = _pick_keys(people, mask)
+        result["others"] = [p["pose"] for i, p in enumerate(people) if i != best and keys[i] == keys[best]]
+        if result["others"]:
+            result["flags"].append("ambiguous_person")
     return result

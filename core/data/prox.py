@@ -303,7 +303,7 @@ class ProxDataset:
                      depth_m=depth, mask=mask, keypoints=kp["pose"], hand_left=kp["hand_left"],
                      hand_right=kp["hand_right"], face=kp["face"], gender=kp["gender"],
                      scan_cam=scan_cam, scan_colors=scan_colors, scan_world=scan_world, flags=flags,
-                     scene=scene, cam2world=cam2world)
+                     scene=scene, cam2world=cam2world, other_poses=kp["others"])
 
     # -- dataset-wide files ----------------------------------------------------------------
     def calibration(self) -> Calibration:

@@ -133,9 +133,12 @@ class Frame:
     scan_colors: (N, 3) float32 RGB in [0, 1] (PROX's pink when the colour is not loaded).
     scan_world: (N, 3) float32, metres, world frame (``cam2world`` applied to ``scan_cam``).
     flags: conditions found while loading: ``no_keypoints``, ``multiple_people``,
-    ``empty_mask``, ``full_mask`` (the mask covers the whole image), ``empty_scan``.
+    ``ambiguous_person`` (the mask could not tell several people apart; the most confident is
+    ``keypoints``), ``empty_mask``, ``full_mask`` (the mask covers the whole image), ``empty_scan``.
     scene: the scene name of the recording.
     cam2world: (4, 4) float64 colour camera -> world, the one used for ``scan_world``.
+    other_poses: (25, 3) float32 poses of the people the mask could not tell from ``keypoints``
+    (``ambiguous_person``); a warm-started fit takes the one its previous body agrees with.
     """
 
     recording: str
@@ -155,3 +158,4 @@ class Frame:
     flags: list[str] = field(default_factory=list)
     scene: str = ""
     cam2world: np.ndarray | None = None
+    other_poses: list = field(default_factory=list)

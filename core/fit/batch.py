@@ -23,7 +23,8 @@ from .zone_schedule import PendingZone
 log = logging.getLogger(__name__)
 
 REPORTED_FLAGS = ("implausible", "unsupported", "diverged", "outside_scene", "no_2d", "no_depth", "no_keypoints",
-                  "empty_scan", "full_mask", "keypoints_mirrored", "limbs_swapped")
+                  "empty_scan", "full_mask", "keypoints_mirrored", "limbs_swapped",
+                  "ambiguous_person", "other_person")
 
 
 @dataclass

@@ -17,8 +17,10 @@ into it, ``plausibility.check_support``; a human-range body, so not ``implausibl
 (the fit used the detected keypoints with left and right exchanged: the detector mirrored the
 person, ``keypoint_labels.py``), ``limbs_swapped`` (a warm frame exchanged the labels of one limb
 pair, the arms or the legs: the previous fit's body agreed with them exchanged, and so did the
-frame's own energy; ``diagnostics['limb_labels']``), ``failed`` (nothing to
-fit: no keypoints and no scan; the result holds the initial body and must not be trusted).
+frame's own energy; ``diagnostics['limb_labels']``), ``other_person`` (the mask could not tell
+the frame's people apart, and a warm-started fit took the one its previous body agrees with
+rather than the most confident), ``failed`` (nothing to fit: no keypoints and no scan; the
+result holds the initial body and must not be trusted).
 """
 from __future__ import annotations
 
@@ -35,7 +37,14 @@ from ..threads import torch_threads
 from . import init as fit_init
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
-from .keypoint_labels import keypoint_error_px, labels, limbs_to_swap, previous_body_prefers_mirrored, set_labels
+from .keypoint_labels import (
+    keypoint_error_px,
+    labels,
+    limbs_to_swap,
+    mirror_keypoints,
+    previous_body_prefers_mirrored,
+    set_labels,
+)
 from .optimizer import run_stage
 from .plausibility import check_body, check_support, support_distances
 from .zone_schedule import PendingZone, ZoneSchedule
@@ -417,11 +426,47 @@ def fit_frame_in_sequence(frame, scene_prep, model, config: MethodConfig, init: 
         return _fit_frame(frame, scene_prep, model, config, init, freezone_provider, next_frame, zone)
 
 
+def _person_of_previous_fit(frame, prep, model, init: dict | None):
+    """(frame, switched): ``frame`` as it is, or, when the mask could not tell its people apart
+    (``frame.other_poses``, flag ``ambiguous_person``: the reader's pick fell to confidence) and
+    the fit is warm-started from ``init``, the frame with the keypoints of the person the
+    previous body matches best (projected; each person as detected or mirrored, its keypoints
+    above 0.1 confidence): a confident person off the body (a poster, a reflection) would
+    otherwise take a hidden person's fit away. The hands, face and gender read with the first
+    pick are dropped when it switches: they are that person's."""
+    import dataclasses
+
+    if init is None or not frame.other_poses or frame.keypoints is None:
+        return frame, False
+    base = model.zero_params(1)
+    params = {k: torch.as_tensor(v, dtype=torch.float32).reshape(1, -1) for k, v in init.items() if k in base}
+    if not all(torch.isfinite(v).all() for v in params.values()):
+        return frame, False
+    with torch.no_grad():
+        px = prep.camera.project(model(**{**base, **params}).body25[0])
+    poses = [np.asarray(frame.keypoints, np.float32)] + [np.asarray(p, np.float32) for p in frame.other_poses]
+
+    def error(pose) -> float:
+        t = torch.as_tensor(pose)
+        return min(keypoint_error_px(px, t, min_conf=0.1), keypoint_error_px(px, mirror_keypoints(t), min_conf=0.1))
+
+    errors = [error(p) for p in poses]
+    best = int(np.argmin(errors))
+    if best == 0 or not np.isfinite(errors[best]):
+        return frame, False
+    others = [p for i, p in enumerate(poses) if i != best]
+    return dataclasses.replace(frame, keypoints=poses[best], other_poses=others, hand_left=None, hand_right=None,
+                               face=None, gender=None), True
+
+
 def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_provider, next_frame, zone):
     t_start = time.perf_counter()
     cfg = config
     rng = np.random.default_rng(cfg.seed)
+    frame, switched = _person_of_previous_fit(frame, scene_prep, model, init)
     flags = [f for f in list(frame.flags) + list(scene_prep.flags)]
+    if switched:
+        _add(flags, "other_person")
     timings: dict = {"stages": {}, "terms": {}, "evaluations": {}}
     t0 = time.perf_counter()
     ctx = make_context(frame, scene_prep, model, cfg, flags, rng)

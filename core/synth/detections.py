@@ -103,11 +103,12 @@ def detector_errors(kp: np.ndarray, layout_px: np.ndarray, mask: np.ndarray, rng
     (``second_person``) off the box of the person's true keypoints ``layout_px`` (25, 2) and of
     the body ``mask`` (H, W) bool, grown by a fifth. Returns (people, what was done:
     ``{"limb_swap": "" | "arms" | "legs", "second_person": bool}``)."""
-    done = {"limb_swap": "", "second_person": False}
+    done: dict = {"limb_swap": "", "second_person": False}
     scale = min(noise, 1.5)
     if noise > 0 and rng.random() < (0.10 if back_view else 0.03) * scale:
-        done["limb_swap"] = str(rng.choice(sorted(LIMB_SWAPS)))
-        kp = swap_limb(kp, done["limb_swap"])
+        limb = str(rng.choice(sorted(LIMB_SWAPS)))
+        done["limb_swap"] = limb
+        kp = swap_limb(kp, limb)
     people = [kp] if np.any(kp[:, 2] > 0) else []
     if noise > 0 and rng.random() < 0.12 * scale:
         boxes = [np.r_[layout_px.min(0), layout_px.max(0)]]
