@@ -163,20 +163,42 @@ def test_run_stage_converges_on_a_quadratic():
     assert rep.stopped in ("converged", "max_outer") and rep.losses[-1] < 1e-8
 
 
-def test_nan_guard_restores_the_last_good_parameters():
+@pytest.mark.parametrize("poison", [float("nan"), 1e6])
+def test_nan_guard_restores_the_last_good_parameters(poison):
+    """The first outer step reaches the minimum x = 1; the refresh before the second makes the
+    energy NaN (or 1e6 higher: past the divergence factor) everywhere: the parameters of the
+    first step are kept."""
     x = torch.tensor([3.0])
-    calls = [0]
+    offset = [0.0]
+    refreshes = [0]
+
+    def refresh():
+        refreshes[0] += 1
+        if refreshes[0] > 1:
+            offset[0] = poison
 
     def loss():
-        calls[0] += 1
-        val = (x - 1.0) ** 2
-        return val.sum() * (float("nan") if calls[0] > 4 else 1.0)
+        return ((x - 1.0) ** 2).sum() + offset[0]
 
-    start = x.clone()
-    rep = run_stage([x], loss, max_outer=3, max_iter=5)
-    assert rep.stopped == "diverged"
+    rep = run_stage([x], loss, refresh=refresh, max_outer=3, max_iter=20)
     assert torch.isfinite(x).all()
-    np.testing.assert_allclose(x.detach().numpy(), start.numpy())  # first outer step failed: start kept
+    np.testing.assert_allclose(x.detach().numpy(), [1.0], atol=1e-4)
+    assert rep.losses[0] == pytest.approx(4.0) and len(rep.losses) == 2
+    if poison > 1.0:
+        assert rep.stopped == "diverged"
+
+
+def test_the_line_search_backs_off_from_nan():
+    """Where the energy is NaN (x < 2) the line search steps back: the stage ends at the edge of
+    the finite region, never inside it."""
+    x = torch.tensor([3.0])
+
+    def loss():
+        val = ((x - 1.0) ** 2).sum()
+        return val * (float("nan") if float(x.detach()) < 2.0 else 1.0)
+
+    run_stage([x], loss, max_outer=3, max_iter=5)
+    assert float(x.detach()) >= 2.0 and torch.isfinite(loss())
 
 
 def test_init_root_does_not_depend_on_the_first_orientation_asked(anny_model):

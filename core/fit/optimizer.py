@@ -71,11 +71,13 @@ def run_stage(tensors: list[torch.Tensor], loss_fn, refresh=None, max_outer: int
                             line_search_fn="strong_wolfe", tolerance_grad=tolerance_grad,
                             tolerance_change=1e-12)
     count = [0]
+    last: list = [None, None]   # the loss of the closure's latest call and the parameters it saw
 
     def closure():
         opt.zero_grad(set_to_none=True)
         loss = loss_fn()
         count[0] += 1
+        last[0], last[1] = float(loss.detach()), _snapshot(tensors)
         if not torch.isfinite(loss):
             # hand L-BFGS a huge finite value so its line search backs off instead of spreading NaN
             return loss.detach().new_tensor(1e30).requires_grad_(True) * 1.0
@@ -85,27 +87,36 @@ def run_stage(tensors: list[torch.Tensor], loss_fn, refresh=None, max_outer: int
                 torch.nan_to_num_(t.grad, nan=0.0, posinf=0.0, neginf=0.0)
         return loss
 
+    def loss_now() -> float:
+        """The loss at the current parameters: the closure's latest value when it was taken
+        there (the line search's accepted point usually is its last trial), else a forward pass."""
+        if last[1] is not None and all(torch.equal(t.detach(), s) for t, s in zip(tensors, last[1])):
+            return float(last[0])
+        with torch.no_grad():
+            try:
+                return float(loss_fn()) if _finite(tensors) else float("nan")
+            except (RuntimeError, ValueError):
+                return float("nan")
+
     good = _snapshot(tensors)
     prev = start
     rep.stopped = "max_outer"
     for outer in range(max_outer):
         if outer > 0 and refresh is not None:
             refresh()
-            with torch.no_grad():
-                prev = float(loss_fn())
-            if not math.isfinite(prev):
-                break
+            last[1] = None   # the refresh changed the energy: no value of before it is current
         try:
-            opt.step(closure)
+            first = opt.step(closure)   # its first evaluation: the loss where the step starts
         except (RuntimeError, ValueError):  # e.g. a linear-algebra failure on wild parameters
             _restore(tensors, good)
             rep.stopped = "diverged"
             break
-        with torch.no_grad():
-            try:
-                cur = float(loss_fn()) if _finite(tensors) else float("nan")
-            except (RuntimeError, ValueError):
-                cur = float("nan")
+        if outer > 0 and refresh is not None:
+            prev = float(first.detach())
+            if not math.isfinite(prev) or prev >= 1e30:   # not finite after the refresh
+                _restore(tensors, good)
+                break
+        cur = loss_now()
         if not math.isfinite(cur) or cur > divergence_factor * max(abs(start), 1e-12):
             _restore(tensors, good)
             rep.stopped = "diverged"
