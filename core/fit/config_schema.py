@@ -247,6 +247,9 @@ class WarmStartConfig:
     # and a limb pair of its keypoints (the arms, the legs) is exchanged on its own when the
     # previous body matches that pair exchanged with less than this fraction of the error (0: never)
     limb_ratio: float = field(default=0.6, metadata=_range(0.0, 1.0))
+    # when the mask cannot tell the frame's people apart (flag ambiguous_person), fit the one the
+    # previous body agrees with (false: the reader's pick, the most confident)
+    previous_person: bool = True
 
 
 @dataclass

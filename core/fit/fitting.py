@@ -463,7 +463,8 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
     t_start = time.perf_counter()
     cfg = config
     rng = np.random.default_rng(cfg.seed)
-    frame, switched = _person_of_previous_fit(frame, scene_prep, model, init)
+    frame, switched = (_person_of_previous_fit(frame, scene_prep, model, init) if cfg.warm_start.previous_person
+                       else (frame, False))
     flags = [f for f in list(frame.flags) + list(scene_prep.flags)]
     if switched:
         _add(flags, "other_person")
