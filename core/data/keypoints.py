@@ -97,7 +97,8 @@ def mask_cover(pose: np.ndarray, mask: np.ndarray | None, step: int = 4) -> int:
     reach = max(0.15 * float(np.ptp(xy, axis=0).max()), MIN_REACH_PX) / step
     canvas = np.zeros_like(small)
     centres = np.round(pose[:, :2] / step).astype(np.int64)
-    # cv2 draws with int pixel coordinates; far-off keypoints are clipped by cv2 itself
+    # cv2 draws at int32 pixel coordinates and clips to the canvas itself; a keypoint far off
+    # the image is clamped first so that the conversion cannot overflow
     centres = np.clip(centres, -(1 << 20), 1 << 20)
     radius = max(1, int(round(reach)))
     for i in np.flatnonzero(conf):

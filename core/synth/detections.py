@@ -59,7 +59,8 @@ def openpose_keypoints(body25_world: np.ndarray, scene_caster: RayCaster, cam2wo
 
 
 # The keypoints a detector exchanges when it swaps one limb pair: the arms below the shoulders,
-# the legs below the hips.
+# the legs below the hips. Written here, not taken from the fit's ``keypoint_labels.LIMBS``: the
+# synthetic detector's failures must not follow what the fit assumes about them.
 LIMB_SWAPS = {"arms": ("elbow", "wrist"), "legs": ("knee", "ankle", "big_toe", "small_toe", "heel")}
 
 
