@@ -197,7 +197,8 @@ def test_a_back_view_with_mirrored_detections_is_fitted_facing_away(anny_model, 
 def test_a_warm_frame_takes_the_labels_of_the_previous_fit(anny_model, room):
     """A front view fitted cold, then the next frame with the detector's left and right
     exchanged, warm-started from it: the frame is fitted to the keypoints mirrored back, and
-    lands where the first one did; with ``warm_start.mirror_ratio = 0`` it believes them."""
+    lands where the first one did; with ``warm_start.mirror_ratio = 0`` (and the limb-by-limb
+    check off, ``warm_start.limb_ratio = 0``) it believes them."""
     import dataclasses
 
     from core.fit.config import load_config
@@ -215,7 +216,9 @@ def test_a_warm_frame_takes_the_labels_of_the_previous_fit(anny_model, room):
     nxt = fit_frame(mirrored, prep, m, cfg, init=first.torch_params())
     assert nxt.timings.get("warm_start") and "keypoints_mirrored" in nxt.flags
     assert v2v(nxt.vertices, gt["vertices_world"]) < v2v(first.vertices, gt["vertices_world"]) + 10.0
-    believing = fit_frame(mirrored, prep, m, load_config("ours", fast + ["warm_start.mirror_ratio=0"]),
+    # the limb-by-limb check alone would exchange the arms and the legs back: both off
+    believing = fit_frame(mirrored, prep, m,
+                          load_config("ours", fast + ["warm_start.mirror_ratio=0", "warm_start.limb_ratio=0"]),
                           init=first.torch_params())
     assert "keypoints_mirrored" not in believing.flags
     assert v2v(believing.vertices, gt["vertices_world"]) > v2v(nxt.vertices, gt["vertices_world"]) + 20.0
