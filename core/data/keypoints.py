@@ -114,13 +114,14 @@ def _pick_keys(people: list[dict], mask: np.ndarray | None) -> list[tuple[int, i
     return [(mask_cover(p["pose"], mask), mask_score(p["pose"], mask)) for p in people]
 
 
-def pick_person(people: list[dict], mask: np.ndarray | None) -> int:
+def pick_person(people: list[dict], mask: np.ndarray | None, keys: list | None = None) -> int:
     """Index of the person who explains most of the body mask (``mask_cover``); ties (no mask,
     or a mask none of them is near) go to the most confident keypoints on the mask
     (``mask_score``), then to the highest mean pose confidence (the first such person if
-    still tied)."""
-    keys = [(*k, float(p["pose"][:, 2].mean())) for k, p in zip(_pick_keys(people, mask), people)]
-    return max(range(len(people)), key=lambda i: keys[i])
+    still tied). ``keys``: ``_pick_keys(people, mask)`` when the caller has them already."""
+    keys = _pick_keys(people, mask) if keys is None else keys
+    ranks = [(*k, float(p["pose"][:, 2].mean())) for k, p in zip(keys, people)]
+    return max(range(len(people)), key=lambda i: ranks[i])
 
 
 def read_openpose_json(path, mask: np.ndarray | None = None) -> dict:
@@ -152,11 +153,11 @@ def read_openpose_json(path, mask: np.ndarray | None = None) -> dict:
     if len(people) > 1:
         result["flags"].append("multiple_people")
     mask = None if mask is None else np.asarray(mask, dtype=bool)
-    best = pick_person(people, mask)
+    keys = _pick_keys(people, mask) if len(people) > 1 else [(0, 0)]
+    best = pick_person(people, mask, keys)
     result.update(people[best])
     result["person_index"] = best
     if len(people) > 1:
-        keys = _pick_keys(people, mask)
         result["others"] = [p["pose"] for i, p in enumerate(people) if i != best and keys[i] == keys[best]]
         if result["others"]:
             result["flags"].append("ambiguous_person")
