@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 
+import numpy as np
 import torch
 
 from ..body.base import BODY25_MIRROR, BODY25_NAMES
@@ -72,12 +73,12 @@ def labels(ctx, mirrored: bool):
 
 
 def keypoint_error_px(pred_px: torch.Tensor, keypoints: torch.Tensor, min_conf: float = 0.3,
-                      reduce=torch.mean) -> float:
-    """``reduce`` (mean, or median) of the pixel distances between a body's projected BODY_25
-    joints ``pred_px`` (25, 2) and the ``keypoints`` at least ``min_conf`` confident; inf when
-    fewer than three are."""
+                      reduce=torch.mean, min_count: int = 3) -> float:
+    """``reduce`` (mean, or median) of the pixel distances between a body's projected joints
+    ``pred_px`` (K, 2) and the ``keypoints`` (K, 3) at least ``min_conf`` confident; inf when
+    fewer than ``min_count`` are."""
     ok = keypoints[:, 2] >= min_conf
-    if int(ok.sum()) < 3:
+    if int(ok.sum()) < min_count:
         return float("inf")
     return float(reduce((pred_px[ok] - keypoints[ok, :2]).norm(dim=-1)))
 
@@ -99,14 +100,9 @@ def limbs_to_swap(pred_px: torch.Tensor, keypoints: torch.Tensor, ratio: float, 
     out = []
     for limb in LIMBS:
         left, right = limb_index(limb)
-        idx = torch.as_tensor(left + right)
-        swapped = torch.as_tensor(right + left)
-        ok = keypoints[idx, 2] >= min_conf
-        ok_swapped = keypoints[swapped, 2] >= min_conf
-        if int(ok.sum()) < 2 or int(ok_swapped.sum()) < 2:
-            continue
-        as_labelled = (pred_px[idx][ok] - keypoints[idx][ok, :2]).norm(dim=-1).mean()
-        exchanged = (pred_px[idx][ok_swapped] - keypoints[swapped][ok_swapped, :2]).norm(dim=-1).mean()
-        if float(exchanged) < ratio * float(as_labelled):
+        pred = pred_px[left + right]
+        as_labelled = keypoint_error_px(pred, keypoints[left + right], min_conf, min_count=2)
+        exchanged = keypoint_error_px(pred, keypoints[right + left], min_conf, min_count=2)
+        if np.isfinite(as_labelled) and np.isfinite(exchanged) and exchanged < ratio * as_labelled:
             out.append(limb)
     return tuple(out)
