@@ -358,9 +358,9 @@ def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, fl
     with the warm frame's frozen parameters (the shape) held at the previous fit's, so that the
     two choice energies (``_stage_record``) compare the pose alone; the lower wins. ``diagnostics['recovery']`` says
     what happened."""
-    previous = {k: torch.as_tensor(v, dtype=torch.float32).reshape(1, -1) for k, v in init.items() if k in base}
-    for k in base:
-        previous.setdefault(k, base[k])
+    previous = _warm_params(init, base)
+    if previous is None:   # not finite: the frame was not warm-started, nothing to recover
+        return params
     why = _went_wrong(ctx, model, params, previous, cfg.recovery)
     if not why:
         return params
@@ -426,6 +426,16 @@ def fit_frame_in_sequence(frame, scene_prep, model, config: MethodConfig, init: 
         return _fit_frame(frame, scene_prep, model, config, init, freezone_provider, next_frame, zone)
 
 
+def _warm_params(init: dict, base: dict) -> dict | None:
+    """The parameters of a previous fit ``init`` (name -> array-like) as (1, n) float32 torch
+    tensors to warm-start from, those it lacks taken from ``base``; None when any is not finite."""
+    params = {k: torch.as_tensor(v, dtype=torch.float32).detach().clone().reshape(1, -1)
+              for k, v in init.items() if k in base}
+    for k in base:
+        params.setdefault(k, base[k])
+    return params if all(torch.isfinite(v).all() for v in params.values()) else None
+
+
 def _person_of_previous_fit(frame, prep, model, init: dict | None):
     """(frame, switched): ``frame`` as it is, or, when the mask could not tell its people apart
     (``frame.other_poses``, flag ``ambiguous_person``: the reader's pick fell to confidence) and
@@ -438,12 +448,11 @@ def _person_of_previous_fit(frame, prep, model, init: dict | None):
 
     if init is None or not frame.other_poses or frame.keypoints is None:
         return frame, False
-    base = model.zero_params(1)
-    params = {k: torch.as_tensor(v, dtype=torch.float32).reshape(1, -1) for k, v in init.items() if k in base}
-    if not all(torch.isfinite(v).all() for v in params.values()):
+    params = _warm_params(init, model.zero_params(1))
+    if params is None:
         return frame, False
     with torch.no_grad():
-        px = prep.camera.project(model(**{**base, **params}).body25[0])
+        px = prep.camera.project(model(**params).body25[0])
     poses = [np.asarray(frame.keypoints, np.float32)] + [np.asarray(p, np.float32) for p in frame.other_poses]
 
     def error(pose) -> float:
@@ -489,17 +498,9 @@ def _fit_frame(frame, scene_prep, model, config: MethodConfig, init, freezone_pr
     else:
         status = "ok"
         t0 = time.perf_counter()
-        if init is not None:
-            params = {k: torch.as_tensor(v, dtype=torch.float32).detach().clone().reshape(1, -1)
-                      for k, v in init.items() if k in base}
-            for k in base:
-                params.setdefault(k, base[k])
-            if not all(torch.isfinite(v).all() for v in params.values()):
-                params = None
-            else:
-                timings["warm_start"] = True
-        else:
-            params = None
+        params = _warm_params(init, base) if init is not None else None
+        if params is not None:
+            timings["warm_start"] = True
         if params is None:
             params, info = fit_init.initialise(ctx, frame, base)
             timings["stages"]["init"] = time.perf_counter() - t0
