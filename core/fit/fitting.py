@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -208,6 +209,19 @@ def _schedule(ctx, model, cfg, stage_list, params, zones, warm, timings, records
         _record(timings, records, name, rep, energy, dt, flags)
 
 
+class _Finished(NamedTuple):
+    """A start that ran the whole schedule (``_fit_hypotheses``)."""
+
+    choice: float           # the last stage's choice energy (``_stage_record``)
+    label: str              # which start
+    params: dict            # its final parameters
+    mirrored: bool          # fitted to the keypoints with left and right exchanged
+    records: list           # its stage records
+    flags: list             # its stages' flags
+    out_of_range: list      # why it is outside the human range (``check_body``; empty: it is not)
+    unsupported: list       # why it does not rest on the scene (``check_support``; empty: it does)
+
+
 def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidates, zones, warm, flags,
                     timings, stages_run, diagnostics, freeze: tuple = ()) -> dict:
     """The schedule from several starts (docs/method.md, section D: hypotheses): every candidate
@@ -255,13 +269,12 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         with labels(ctx, mirrored):
             _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
         loss = _choice(records)
-        # the reasons it is outside the human range, and those it does not rest on the scene
-        finals.append((loss, label, q, mirrored, records, fl, check_body(model, q, cfg.plausibility),
-                       _support_reasons(ctx, model, q, cfg)))
-    plausible = [f for f in finals if not (f[6] or f[7])]
+        finals.append(_Finished(loss, label, q, mirrored, records, fl, check_body(model, q, cfg.plausibility),
+                                _support_reasons(ctx, model, q, cfg)))
+    plausible = [f for f in finals if not (f.out_of_range or f.unsupported)]
     pool = plausible if plausible else finals
     # detected labels are the rule, mirrored ones the exception: their energy is weighed up
-    best = min(pool, key=lambda f: f[0] / icfg.mirror_energy_ratio if f[3] else f[0])
+    best = min(pool, key=lambda f: f.choice / icfg.mirror_energy_ratio if f.mirrored else f.choice)
     loss, label, chosen, mirrored, records, fl, out_of_range, unsupported = best
     reasons = out_of_range + unsupported
     set_labels(ctx, mirrored)   # the rest of the fit reads the chosen start's labels
@@ -274,8 +287,9 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     stages_run.extend(records)
     diagnostics["hypotheses"] = {
         "raced": [{"start": r[1], "loss": r[0]} for r in raced],
-        "finished": [{"start": f[1], "loss": _choice(f[4], whole=True), "choice": f[0], "implausible": f[6] + f[7],
-                      "mirrored": bool(f[3]), "stage_choices": {r["name"]: r["choice"] for r in f[4]}} for f in finals],
+        "finished": [{"start": f.label, "loss": _choice(f.records, whole=True), "choice": f.choice,
+                      "implausible": f.out_of_range + f.unsupported, "mirrored": bool(f.mirrored),
+                      "stage_choices": {r["name"]: r["choice"] for r in f.records}} for f in finals],
         "chosen": label}
     if reasons:
         diagnostics["plausibility"] = reasons
