@@ -295,3 +295,36 @@ def test_a_turned_view_with_mirrored_detections_gets_a_kabsch_start_from_the_mir
     assert facing["kabsch, mirrored labels, straight legs"] > 0.9, facing
     assert facing["kabsch, straight legs"] < 0.0, facing
     assert not any(label.startswith("kabsch, mirrored") for label in candidates(["init.mirror_kabsch=false"]))
+
+
+@pytest.mark.slow
+def test_a_cold_frame_with_the_arms_swapped_alone_is_not_fitted_mirrored(anny_model, room):
+    """A person turned 60 degrees from the camera, the left arm raised forward, the detector
+    swapping the arms alone. Cold, the mirrored labels beat the labels as detected (each is one
+    part wrong) and the body comes out mirrored; the arms exchanged on the best detected body
+    (``init.limb_labels``) beat both, the frame is flagged ``limbs_swapped``, not mirrored, and
+    lands far nearer the truth."""
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    from core.fit.config import load_config
+    from core.fit.fitting import fit_frame
+    from core.metrics import v2v
+    from core.synth import tiny_scenes as S
+
+    m, prep = anny_model, room[2]
+    turned = (Rotation.from_rotvec([0.0, 0.0, np.deg2rad(60.0)]) * Rotation.from_rotvec(S.FACING_CAMERA)).as_rotvec()
+    frame, gt = _render(m, room, {"left_shoulder": [0.0, -1.2, 0.0], "right_elbow": [0.0, -0.9, 0.0]},
+                        orient=tuple(turned))
+    frame = dataclasses.replace(frame, keypoints=swap_limbs(torch.as_tensor(frame.keypoints), ["arms"]).numpy())
+    res = fit_frame(frame, prep, m, load_config("ours"))
+    tried = res.diagnostics["hypotheses"]["limb_labels"]
+    assert tried["chosen"] == "arms exchanged" and set(tried["tried"]) == {"arms", "legs"}
+    assert "limbs_swapped" in res.flags and "keypoints_mirrored" not in res.flags
+    mirrored = fit_frame(frame, prep, m, load_config("ours", ["init.limb_labels=false"]))
+    assert "keypoints_mirrored" in mirrored.flags and "limb_labels" not in mirrored.diagnostics["hypotheses"]
+    err = {"exchanged": v2v(res.vertices, gt["vertices_world"]), "mirrored": v2v(mirrored.vertices, gt["vertices_world"])}
+    print("V2V mm:", {k: round(v, 1) for k, v in err.items()})
+    assert err["exchanged"] < 40.0
+    assert err["mirrored"] > err["exchanged"] + 50.0

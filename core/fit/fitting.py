@@ -15,9 +15,10 @@ hypothesis ended inside the human range, ``plausibility.py``; the lowest-energy 
 into it, ``plausibility.check_support``; a human-range body, so not ``implausible``),
 ``recovered`` (a warm-started fit went wrong and a fresh start replaced it), ``keypoints_mirrored``
 (the fit used the detected keypoints with left and right exchanged: the detector mirrored the
-person, ``keypoint_labels.py``), ``limbs_swapped`` (a warm frame exchanged the labels of one limb
-pair, the arms or the legs: the previous fit's body agreed with them exchanged, and so did the
-frame's own energy; ``diagnostics['limb_labels']``), ``other_person`` (the mask could not tell
+person, ``keypoint_labels.py``), ``limbs_swapped`` (the fit exchanged the labels of one limb
+pair, the arms or the legs: in a warm frame the previous fit's body agreed with them exchanged,
+and so did the frame's own energy, ``diagnostics['limb_labels']``; in a cold frame they beat the
+mirrored labels, ``diagnostics['hypotheses']['limb_labels']``), ``other_person`` (the mask could not tell
 the frame's people apart, and a warm-started fit took the one its previous body agrees with
 rather than the most confident), ``failed`` (nothing to fit: no keypoints and no scan; the
 result holds the initial body and must not be trusted).
@@ -39,6 +40,7 @@ from . import init as fit_init
 from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
 from .keypoint_labels import (
+    LIMBS,
     keypoint_error_px,
     labels,
     limbs_to_swap,
@@ -220,6 +222,18 @@ class _Finished(NamedTuple):
     flags: list             # its stages' flags
     out_of_range: list      # why it is outside the human range (``check_body``; empty: it is not)
     unsupported: list       # why it does not rest on the scene (``check_support``; empty: it does)
+    limbs: tuple = ()       # limb pairs (``keypoint_labels.LIMBS``) exchanged on top (``ctx.limb_swaps``)
+    exchanged: bool = False  # ``limbs`` were exchanged by the cold frame's test (``_exchange_limbs``)
+
+    @property
+    def plausible(self) -> bool:
+        return not (self.out_of_range or self.unsupported)
+
+    def weighed(self, ratio: float) -> float:
+        """The choice energy the hypotheses compare: labels other than the detected ones (mirrored,
+        or with a limb pair exchanged by ``_exchange_limbs``) are the exception, so their energy
+        is divided by ``ratio`` (``init.mirror_energy_ratio``)."""
+        return self.choice / ratio if (self.mirrored or self.exchanged) else self.choice
 
 
 def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidates, zones, warm, flags,
@@ -270,19 +284,30 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
             _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
         loss = _choice(records)
         finals.append(_Finished(loss, label, q, mirrored, records, fl, check_body(model, q, cfg.plausibility),
-                                _support_reasons(ctx, model, q, cfg)))
-    plausible = [f for f in finals if not (f.out_of_range or f.unsupported)]
+                                _support_reasons(ctx, model, q, cfg), limbs=tuple(ctx.limb_swaps)))
+    plausible = [f for f in finals if f.plausible]
     pool = plausible if plausible else finals
     # detected labels are the rule, mirrored ones the exception: their energy is weighed up
-    best = min(pool, key=lambda f: f.choice / icfg.mirror_energy_ratio if f.mirrored else f.choice)
-    loss, label, chosen, mirrored, records, fl, out_of_range, unsupported = best
-    reasons = out_of_range + unsupported
+    best = min(pool, key=lambda f: f.weighed(icfg.mirror_energy_ratio))
+    limb_diag = None
+    if best.mirrored and not warm and icfg.limb_labels and ctx.keypoints_detected is not None:
+        exchanged = _exchange_limbs(ctx, model, cfg, plausible, zones, timings, freeze)
+        if exchanged:
+            finals += exchanged
+            best = min([best] + [f for f in exchanged if f.plausible], key=lambda f: f.weighed(icfg.mirror_energy_ratio))
+            limb_diag = {"start": exchanged[0].label.split(", exchanged")[0],
+                         "from_rest": [f.limbs[0] for f in exchanged if f.label.endswith("from rest")],
+                         "tried": {f.limbs[0]: f.choice for f in exchanged},
+                         "chosen": "mirrored" if best.mirrored else f"{best.limbs[0]} exchanged"}
+    chosen, label, mirrored, records, fl = best.params, best.label, best.mirrored, best.records, best.flags
+    reasons = best.out_of_range + best.unsupported
+    ctx.limb_swaps = best.limbs
     set_labels(ctx, mirrored)   # the rest of the fit reads the chosen start's labels
     for f in fl:
         _add(flags, f)
-    if out_of_range:
+    if best.out_of_range:
         _add(flags, "implausible")
-    if unsupported:
+    if best.unsupported:
         _add(flags, "unsupported")
     stages_run.extend(records)
     diagnostics["hypotheses"] = {
@@ -291,9 +316,69 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
                       "implausible": f.out_of_range + f.unsupported, "mirrored": bool(f.mirrored),
                       "stage_choices": {r["name"]: r["choice"] for r in f.records}} for f in finals],
         "chosen": label}
+    if limb_diag is not None:
+        diagnostics["hypotheses"]["limb_labels"] = limb_diag
     if reasons:
         diagnostics["plausibility"] = reasons
     return chosen
+
+
+def _exchange_limbs(ctx, model, cfg: MethodConfig, plausible: list, zones, timings, freeze: tuple) -> list:
+    """A cold frame whose mirrored labels won (``init.limb_labels``): a detector that swapped one
+    limb pair alone leaves the labels as detected and mirrored each one pair wrong, and the
+    mirrored ones can win by turning the whole body around. So the best plausible body fitted
+    to the labels as detected (``plausible``: ``_Finished``, none: nothing is tried) is refitted
+    once per limb pair of ``LIMBS`` with that pair exchanged: two starts, the body as it is and
+    with the pair's joints at rest (``_limb_at_rest``), race ``init.screen_iter`` iterations of
+    the warm schedule's first stage, and the lower runs the warm schedule. Returns those
+    ``_Finished`` (their records after the start's), ``ctx``'s labels as they were."""
+    detected = [f for f in plausible if not f.mirrored]
+    stage_list = cfg.stage_list(True)
+    if not detected or not stage_list:
+        return []
+    start = min(detected, key=lambda f: f.choice)
+    mirrored, swaps = ctx.labels_mirrored, ctx.limb_swaps
+    name0, st0 = stage_list[0]
+    out = []
+    for limb in LIMBS:
+        ctx.limb_swaps = (limb,)
+        raced = []
+        for at_rest in (False, True):
+            q = {k: v.detach().clone() for k, v in start.params.items()}
+            if at_rest:
+                _limb_at_rest(model, q, limb)
+            fl = list(start.flags)
+            with labels(ctx, False):
+                rep, energy, dt = _run_stage(ctx, model, cfg, name0, st0, q, zones, True, fl,
+                                             race_iter=cfg.init.screen_iter, freeze=freeze)
+            _record(timings, [], "race", rep, energy, dt, fl)
+            loss = float(rep.losses[-1]) if rep.losses else float("inf")
+            raced.append((loss if np.isfinite(loss) else float("inf"), at_rest, q, fl))
+        _loss, at_rest, q, fl = min(raced, key=lambda r: r[0])
+        records: list = []
+        with labels(ctx, False):
+            _schedule(ctx, model, cfg, stage_list, q, zones, True, timings, records, fl, freeze)
+        label = f"{start.label}, exchanged {limb}" + (" from rest" if at_rest else "")
+        out.append(_Finished(_choice(records), label, q, False, start.records + records, fl,
+                             check_body(model, q, cfg.plausibility), _support_reasons(ctx, model, q, cfg),
+                             limbs=(limb,), exchanged=True))
+    ctx.limb_swaps = swaps
+    set_labels(ctx, mirrored)
+    return out
+
+
+# The body joints that move a limb pair of ``LIMBS`` (both sides), by name in the body model.
+_LIMB_JOINTS = {"arms": ("shoulder", "elbow", "wrist"), "legs": ("hip", "knee", "ankle", "foot")}
+
+
+def _limb_at_rest(model, params: dict, limb: str) -> None:
+    """Set the joints of ``limb`` (both sides) in ``params['body_pose']`` (1, 3 J) to the rest pose,
+    in place: fitted to the pair's other labels, they lie crossed over the body, and a warm schedule
+    does not uncross them."""
+    names = model.body_joint_names
+    idx = [i for i, n in enumerate(names) if any(n in (f"left_{p}", f"right_{p}") for p in _LIMB_JOINTS[limb])]
+    pose = params["body_pose"].view(params["body_pose"].shape[0], -1, 3)
+    pose[:, idx] = 0.0
 
 
 def _kept_starts(raced: list, keep: int) -> list:
