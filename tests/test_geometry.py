@@ -220,6 +220,27 @@ def test_visible():
     np.testing.assert_array_equal(rc.visible(pts, cam), [False, True, True, True])
 
 
+def test_the_scene_hides_body_vertices_behind_it_but_not_those_sunk_into_it():
+    """A sphere 2 m in front of the camera behind a small plate: the plate hides the sphere's
+    middle; vertices marked as sunk into the scene stay visible, the others it hid do not."""
+    from core.fit.terms import visible_vertices
+
+    body = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    v = np.asarray(body.vertices) + [0.0, 0.0, 2.0]
+    normals = np.asarray(body.vertex_normals)
+    cam = np.zeros(3)
+    plate = RayCaster(*plane(1.0, half=0.05))
+    alone = visible_vertices(v, body.faces, normals, cam)
+    hidden = visible_vertices(v, body.faces, normals, cam, scene_raycaster=plate)
+    behind = alone & ~hidden
+    assert behind.sum() > 10 and not (hidden & ~alone).any()
+    assert np.all(np.abs(v[behind, :2]).max(1) < 0.05 * v[behind, 2] + 0.01)   # inside the plate's shadow
+    sunk = v[:, 0] < 0.0
+    kept = visible_vertices(v, body.faces, normals, cam, scene_raycaster=plate, sunk=sunk)
+    np.testing.assert_array_equal(kept, hidden | (behind & sunk))
+    assert (behind & sunk).any() and (behind & ~sunk).any()
+
+
 def test_room_box_faces_inward_no_floor():
     rng = np.random.default_rng(5)
     scene = rng.uniform([0, 0, 0], [4, 3, 2.5], (100, 3))

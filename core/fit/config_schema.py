@@ -80,6 +80,9 @@ class VisibilityConfig:
     # points that may be the person's, are visible (field_of_view.py)
     field_of_view: bool = True
     scene_occlusion: bool = False    # vertices hidden by the scene are not matched to the scan
+    # ... except, in stages with ``sunk_visible``, those deeper inside the scene than this (m; 0:
+    # none): hiding them would let a body sink into the furniture to hide the parts the scan does not show
+    sunk_depth: float = field(default=0.02, metadata=_range(0.0, 1.0))
 
 
 @dataclass
@@ -266,6 +269,8 @@ class StageConfig:
     weights: dict[str, float] = field(default_factory=dict)    # term name -> weight (0: off)
     max_iter: int | None = field(default=None, metadata=_range(1))   # None: optim.max_iter
     max_outer: int | None = field(default=None, metadata=_range(1))  # None: optim's / warm_start's
+    # with visibility.scene_occlusion, vertices sunk into the scene stay visible (visibility.sunk_depth)
+    sunk_visible: bool = True
 
 
 @dataclass

@@ -142,7 +142,7 @@ class Energy:
     """Weighted sum of a stage's terms. ``weights``: term name -> weight (0 or absent: off); a
     term whose needs the frame does not meet (``term_registry.py``) is off too."""
 
-    def __init__(self, ctx: FrameContext, weights: dict, params: dict):
+    def __init__(self, ctx: FrameContext, weights: dict, params: dict, sunk_visible: bool = False):
         self.ctx = ctx
         available = {"keypoints": ctx.keypoints is not None, "scan": ctx.scan_index is not None,
                      "tsv": ctx.tsv is not None, "zone": ctx.freezone is not None}
@@ -154,6 +154,7 @@ class Energy:
         self.params = params
         self.tcfg = ctx.cfg.terms
         self.vcfg = ctx.cfg.visibility
+        self.sunk_visible = sunk_visible   # the stage's ``sunk_visible`` (config_schema.StageConfig)
         self.volume = self.tcfg.volume
         self.limits = ctx.model.joint_limits()
         self.bend = ctx.model.bend_joints()
@@ -192,8 +193,11 @@ class Energy:
             scene_rc = self.ctx.prep.raycaster if self.vcfg.scene_occlusion else None
             view = (in_view(v.numpy(), self.ctx.camera, getattr(self.ctx.prep, "calibration", None),
                             lost=self.ctx.scan_lost) if self.vcfg.field_of_view else None)
+            sunk = (self.ctx.prep.sdf_np(v.numpy()) < -self.vcfg.sunk_depth
+                    if scene_rc is not None and self.vcfg.sunk_depth > 0 and self.sunk_visible else None)
             vis = T.visible_vertices(v.numpy(), self.ctx.faces_np, n.numpy(), self.ctx.camera.center_world,
-                                     body_raycast=self.vcfg.body_raycast, scene_raycaster=scene_rc, in_view=view)
+                                     body_raycast=self.vcfg.body_raycast, scene_raycaster=scene_rc, in_view=view,
+                                     sunk=sunk)
             vis_t = torch.as_tensor(vis)
             self.vis_idx = torch.nonzero(vis_t).reshape(-1)
             e, f = self.ctx.edges, self.ctx.surface_faces

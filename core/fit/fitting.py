@@ -145,7 +145,7 @@ def _run_stage(ctx, model, cfg: MethodConfig, name: str, st: StageConfig, params
         if ctx.freezone.field is None:
             _add(flags, "empty_free_zone")
             ctx.freezone = None
-    energy = Energy(ctx, weights, params)
+    energy = Energy(ctx, weights, params, sunk_visible=st.sunk_visible)
     frozen = (set(cfg.warm_start.freeze) if warm else set()) | set(freeze)
     wanted = list(st.optimise)
     if ctx.scan_index is not None:   # the depth terms place the body: these move as well

@@ -205,13 +205,16 @@ def dense_surface(verts: torch.Tensor, edges: torch.Tensor, faces: torch.Tensor)
 
 def visible_vertices(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray,
                      camera_center: np.ndarray, body_raycast: bool = True,
-                     scene_raycaster=None, eps: float = 0.01, in_view: np.ndarray | None = None) -> np.ndarray:
+                     scene_raycaster=None, eps: float = 0.01, in_view: np.ndarray | None = None,
+                     sunk: np.ndarray | None = None) -> np.ndarray:
     """(V,) bool visibility of body vertices from the camera (world frame).
 
     Facing the camera (normal . (camera - v) > 0); with ``in_view`` ((V,) bool,
     ``field_of_view.in_view``) also inside the images; with ``body_raycast`` also not hidden by the
     body itself (first hit of the ray camera -> vertex); with ``scene_raycaster`` also not hidden
-    by the scene. Computed on detached data once per outer step.
+    by the scene, except the vertices ``sunk`` ((V,) bool) into it: the scene hides what is behind
+    the furniture, and a part inside it that it hid would escape the scan terms that push it out.
+    Computed on detached data once per outer step.
     """
     v = np.asarray(vertices, np.float64)
     to_cam = camera_center[None] - v
@@ -225,6 +228,6 @@ def visible_vertices(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarra
         idx = np.flatnonzero(vis)
         vis[idx] = rc.visible(v[idx], camera_center, eps=eps)
     if scene_raycaster is not None and vis.any():
-        idx = np.flatnonzero(vis)
+        idx = np.flatnonzero(vis if sunk is None else vis & ~np.asarray(sunk, bool))
         vis[idx] = scene_raycaster.visible(v[idx], camera_center, eps=eps)
     return vis
