@@ -210,8 +210,8 @@ class InitConfig:
     # a body fitted to the mirrored labels wins only with a choice energy (below) under this
     # fraction of the best body's fitted to the labels as detected (detectors are mostly right)
     mirror_energy_ratio: float = field(default=0.8, metadata=_range(0.01, 1.0))
-    # when the mirrored labels win, the best body fitted to the labels as detected also runs the
-    # warm schedule with one limb pair exchanged (each pair in turn); weighed like mirrored ones
+    # when the mirrored labels win a cold frame, the best body fitted to the labels as detected is
+    # refitted (warm schedule) with one limb pair exchanged, each pair in turn; weighed like mirrored
     limb_labels: bool = True
     # terms left out of the energy that chooses between finished bodies (the hypotheses, and a
     # warm fit against its fresh start): PROX's contact term counts the contact-part vertices

@@ -373,7 +373,7 @@ _LIMB_JOINTS = {"arms": ("shoulder", "elbow", "wrist"), "legs": ("hip", "knee", 
 
 def _limb_at_rest(model, params: dict, limb: str) -> None:
     """Set the joints of ``limb`` (both sides) in ``params['body_pose']`` (1, 3 J) to the rest pose,
-    in place: fitted to the pair's other labels, they lie crossed over the body, and a warm schedule
+    in place: fitted to the pair's other labels, they may lie crossed over the body, and a warm schedule
     does not uncross them."""
     names = model.body_joint_names
     idx = [i for i, n in enumerate(names) if any(n in (f"left_{p}", f"right_{p}") for p in _LIMB_JOINTS[limb])]
