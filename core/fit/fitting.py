@@ -224,6 +224,7 @@ class _Finished(NamedTuple):
     unsupported: list       # why it does not rest on the scene (``check_support``; empty: it does)
     limbs: tuple = ()       # limb pairs (``keypoint_labels.LIMBS``) exchanged on top (``ctx.limb_swaps``)
     exchanged: bool = False  # ``limbs`` were exchanged by the cold frame's test (``_exchange_limbs``)
+    from_rest: bool = False  # ... and refitted with their joints at rest first (``_limb_at_rest``)
 
     @property
     def plausible(self) -> bool:
@@ -261,12 +262,9 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         for label, q, mirrored in starts:
             q = {k: v.detach().clone() for k, v in q.items()}
             fl: list = []
-            with labels(ctx, mirrored):
-                rep, energy, dt = _run_stage(ctx, model, cfg, name0, st0, q, zones, warm, fl, race_iter=screen,
-                                             freeze=freeze)
-            _record(timings, [], "race", rep, energy, dt, fl)   # the race's cost counts under "race"
-            loss = float(rep.losses[-1]) if rep.losses else float("inf")
-            raced.append((loss if np.isfinite(loss) else float("inf"), label, q, mirrored, rep, energy, fl))
+            loss, rep, energy = _race(ctx, model, cfg, stage_list[0], q, mirrored, zones, warm, fl, timings,
+                                      screen, freeze)
+            raced.append((loss, label, q, mirrored, rep, energy, fl))
         raced.sort(key=lambda t: t[0])
         kept = _kept_starts(raced, icfg.keep)
     else:
@@ -291,12 +289,11 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     best = min(pool, key=lambda f: f.weighed(icfg.mirror_energy_ratio))
     limb_diag = None
     if best.mirrored and not warm and icfg.limb_labels and ctx.keypoints_detected is not None:
-        exchanged = _exchange_limbs(ctx, model, cfg, plausible, zones, timings, freeze)
+        start_label, exchanged = _exchange_limbs(ctx, model, cfg, plausible, zones, timings, freeze)
         if exchanged:
             finals += exchanged
             best = min([best] + [f for f in exchanged if f.plausible], key=lambda f: f.weighed(icfg.mirror_energy_ratio))
-            limb_diag = {"start": exchanged[0].label.split(", exchanged")[0],
-                         "from_rest": [f.limbs[0] for f in exchanged if f.label.endswith("from rest")],
+            limb_diag = {"start": start_label, "from_rest": [f.limbs[0] for f in exchanged if f.from_rest],
                          "tried": {f.limbs[0]: f.choice for f in exchanged},
                          "chosen": "mirrored" if best.mirrored else f"{best.limbs[0]} exchanged"}
     chosen, label, mirrored, records, fl = best.params, best.label, best.mirrored, best.records, best.flags
@@ -323,22 +320,21 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     return chosen
 
 
-def _exchange_limbs(ctx, model, cfg: MethodConfig, plausible: list, zones, timings, freeze: tuple) -> list:
+def _exchange_limbs(ctx, model, cfg: MethodConfig, plausible: list, zones, timings, freeze: tuple) -> tuple[str, list]:
     """A cold frame whose mirrored labels won (``init.limb_labels``): a detector that swapped one
     limb pair alone leaves the labels as detected and mirrored each one pair wrong, and the
     mirrored ones can win by turning the whole body around. So the best plausible body fitted
     to the labels as detected (``plausible``: ``_Finished``, none: nothing is tried) is refitted
     once per limb pair of ``LIMBS`` with that pair exchanged: two starts, the body as it is and
     with the pair's joints at rest (``_limb_at_rest``), race ``init.screen_iter`` iterations of
-    the warm schedule's first stage, and the lower runs the warm schedule. Returns those
-    ``_Finished`` (their records after the start's), ``ctx``'s labels as they were."""
+    the warm schedule's first stage, and the lower runs the warm schedule. Returns (the start's
+    label, those ``_Finished``: their records after the start's); ``ctx``'s labels end as they were."""
     detected = [f for f in plausible if not f.mirrored]
     stage_list = cfg.stage_list(True)
     if not detected or not stage_list:
-        return []
+        return "", []
     start = min(detected, key=lambda f: f.choice)
     mirrored, swaps = ctx.labels_mirrored, ctx.limb_swaps
-    name0, st0 = stage_list[0]
     out = []
     for limb in LIMBS:
         ctx.limb_swaps = (limb,)
@@ -348,12 +344,9 @@ def _exchange_limbs(ctx, model, cfg: MethodConfig, plausible: list, zones, timin
             if at_rest:
                 _limb_at_rest(model, q, limb)
             fl = list(start.flags)
-            with labels(ctx, False):
-                rep, energy, dt = _run_stage(ctx, model, cfg, name0, st0, q, zones, True, fl,
-                                             race_iter=cfg.init.screen_iter, freeze=freeze)
-            _record(timings, [], "race", rep, energy, dt, fl)
-            loss = float(rep.losses[-1]) if rep.losses else float("inf")
-            raced.append((loss if np.isfinite(loss) else float("inf"), at_rest, q, fl))
+            loss, _rep, _energy = _race(ctx, model, cfg, stage_list[0], q, False, zones, True, fl, timings,
+                                        cfg.init.screen_iter, freeze)
+            raced.append((loss, at_rest, q, fl))
         _loss, at_rest, q, fl = min(raced, key=lambda r: r[0])
         records: list = []
         with labels(ctx, False):
@@ -361,10 +354,10 @@ def _exchange_limbs(ctx, model, cfg: MethodConfig, plausible: list, zones, timin
         label = f"{start.label}, exchanged {limb}" + (" from rest" if at_rest else "")
         out.append(_Finished(_choice(records), label, q, False, start.records + records, fl,
                              check_body(model, q, cfg.plausibility), _support_reasons(ctx, model, q, cfg),
-                             limbs=(limb,), exchanged=True))
+                             limbs=(limb,), exchanged=True, from_rest=at_rest))
     ctx.limb_swaps = swaps
     set_labels(ctx, mirrored)
-    return out
+    return start.label, out
 
 
 # The body joints that move a limb pair of ``LIMBS`` (both sides), by name in the body model.
@@ -379,6 +372,20 @@ def _limb_at_rest(model, params: dict, limb: str) -> None:
     idx = [i for i, n in enumerate(names) if any(n in (f"left_{p}", f"right_{p}") for p in _LIMB_JOINTS[limb])]
     pose = params["body_pose"].view(params["body_pose"].shape[0], -1, 3)
     pose[:, idx] = 0.0
+
+
+def _race(ctx, model, cfg: MethodConfig, stage, params, mirrored: bool, zones, warm, flags, timings, iters: int,
+          freeze: tuple):
+    """``iters`` iterations of ``stage`` ((name, StageConfig); 0: the whole stage) on ``params`` (in
+    place), fitted to the labels ``mirrored`` says; its cost counts under "race". Returns (its last
+    loss, inf when none or not finite; the stage's report; its energy)."""
+    name, st = stage
+    with labels(ctx, mirrored):
+        rep, energy, dt = _run_stage(ctx, model, cfg, name, st, params, zones, warm, flags, race_iter=iters,
+                                     freeze=freeze)
+    _record(timings, [], "race", rep, energy, dt, flags)
+    loss = float(rep.losses[-1]) if rep.losses else float("inf")
+    return (loss if np.isfinite(loss) else float("inf")), rep, energy
 
 
 def _kept_starts(raced: list, keep: int) -> list:
