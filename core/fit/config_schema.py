@@ -213,6 +213,10 @@ class InitConfig:
     # when the mirrored labels win a cold frame, the best body fitted to the labels as detected is
     # refitted (warm schedule) with one limb pair exchanged, each pair in turn; weighed like mirrored
     limb_labels: bool = True
+    # a cold frame's chosen body whose arm or leg misses its confident (init.kabsch_min_conf) elbow
+    # / wrist or knee / ankle keypoint by more than this many pixels has that limb refitted from
+    # rest and a few other starts (warm schedule); it wins if its choice energy is lower (0: never)
+    refit_limb_px: float = field(default=25.0, metadata=_range(0.0))
     # terms left out of the energy that chooses between finished bodies (the hypotheses, and a
     # warm fit against its fresh start): PROX's contact term counts the contact-part vertices
     # whose normals face a scene surface, nearly 1 each however far away, so its level says how

@@ -32,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from ..body.base import BODY25_NAMES
 from ..body.volume_points import internal_points
 from ..errors import FitError
 from ..freezone.from_config import make_provider
@@ -287,7 +288,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     pool = plausible if plausible else finals
     # detected labels are the rule, mirrored ones the exception: their energy is weighed up
     best = min(pool, key=lambda f: f.weighed(icfg.mirror_energy_ratio))
-    limb_diag = None
+    limb_diag = limb_refits = None
     if best.mirrored and not warm and icfg.limb_labels and ctx.keypoints_detected is not None:
         start_label, exchanged = _exchange_limbs(ctx, model, cfg, plausible, zones, timings, freeze)
         if exchanged:
@@ -296,6 +297,13 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
             limb_diag = {"start": start_label, "from_rest": [f.limbs[0] for f in exchanged if f.from_rest],
                          "tried": {f.limbs[0]: f.choice for f in exchanged},
                          "chosen": "mirrored" if best.mirrored else f"{best.limbs[0]} exchanged"}
+    if not warm and icfg.refit_limb_px > 0 and ctx.keypoints is not None:
+        refitted, refit_diag = _refit_stray_limbs(ctx, model, cfg, best, zones, timings, freeze)
+        if refit_diag:
+            limb_refits = refit_diag
+        if refitted is not best:
+            finals.append(refitted)
+            best = refitted
     chosen, label, mirrored, records, fl = best.params, best.label, best.mirrored, best.records, best.flags
     reasons = best.out_of_range + best.unsupported
     ctx.limb_swaps = best.limbs
@@ -315,6 +323,8 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         "chosen": label}
     if limb_diag is not None:
         diagnostics["hypotheses"]["limb_labels"] = limb_diag
+    if limb_refits is not None:
+        diagnostics["hypotheses"]["limb_refits"] = limb_refits
     if reasons:
         diagnostics["plausibility"] = reasons
     return chosen
@@ -342,7 +352,7 @@ def _exchange_limbs(ctx, model, cfg: MethodConfig, plausible: list, zones, timin
         for at_rest in (False, True):
             q = {k: v.detach().clone() for k, v in start.params.items()}
             if at_rest:
-                _limb_at_rest(model, q, limb)
+                _limb_at_rest(model, q, _LIMB_JOINTS[limb])
             fl = list(start.flags)
             loss, _rep, _energy = _race(ctx, model, cfg, stage_list[0], q, False, zones, True, fl, timings,
                                         cfg.init.screen_iter, freeze)
@@ -360,18 +370,92 @@ def _exchange_limbs(ctx, model, cfg: MethodConfig, plausible: list, zones, timin
     return start.label, out
 
 
-# The body joints that move a limb pair of ``LIMBS`` (both sides), by name in the body model.
+# The body joints that move a limb pair of ``LIMBS``, by name in the body model; a stray limb's
+# refit rests the collar too (a refit with the collar as fitted found no better arm on the tuning frames).
 _LIMB_JOINTS = {"arms": ("shoulder", "elbow", "wrist"), "legs": ("hip", "knee", "ankle", "foot")}
+_REFIT_JOINTS = {"arms": ("collar",) + _LIMB_JOINTS["arms"], "legs": _LIMB_JOINTS["legs"]}
+# The starts of a stray limb's refit (body_pose rotations of the side's joints on top of rest,
+# canonical axes as ``init.LEG_TEMPLATES``: -x brings a thigh or an upper arm forward): rest and
+# the arm forward or back; rest and seated legs. A race of a few iterations picked the wrong one
+# on a tuning frame, so each runs the whole warm schedule.
+_REFIT_STARTS = {"arms": ({}, {"shoulder": (-1.2, 0.0, 0.0)}, {"shoulder": (0.8, 0.0, 0.0)}),
+                 "legs": ({}, {"hip": (-1.5, 0.0, 0.0), "knee": (1.5, 0.0, 0.0)})}
+# The BODY_25 keypoints at the far end of each limb (the elbow, wrist / knee, ankle).
+_LIMB_ENDS = {"arms": ("elbow", "wrist"), "legs": ("knee", "ankle")}
 
 
-def _limb_at_rest(model, params: dict, limb: str) -> None:
-    """Set the joints of ``limb`` (both sides) in ``params['body_pose']`` (1, 3 J) to the rest pose,
-    in place: fitted to the pair's other labels, they may lie crossed over the body, and a warm schedule
-    does not uncross them."""
+def _limb_at_rest(model, params: dict, parts: tuple, sides: tuple = ("left", "right")) -> None:
+    """Set the joints ``parts`` (``_LIMB_JOINTS[limb]``, ...) of ``sides`` in
+    ``params['body_pose']`` (1, 3 J) to the rest pose, in place: fitted to the pair's other labels,
+    a limb may lie crossed over the body, and a warm schedule does not uncross it."""
     names = model.body_joint_names
-    idx = [i for i, n in enumerate(names) if any(n in (f"left_{p}", f"right_{p}") for p in _LIMB_JOINTS[limb])]
+    idx = [i for i, n in enumerate(names) if any(n == f"{s}_{p}" for s in sides for p in parts)]
     pose = params["body_pose"].view(params["body_pose"].shape[0], -1, 3)
     pose[:, idx] = 0.0
+
+
+def _stray_limbs(ctx, model, params: dict, cfg: MethodConfig) -> list[tuple[str, str, float]]:
+    """The limbs of the body ``params`` that miss their confident (``init.kabsch_min_conf``) end
+    keypoints (``_LIMB_ENDS``, labelled as ``ctx`` holds them) by more than ``init.refit_limb_px``:
+    [(side, limb, the larger miss in pixels)], the largest miss first."""
+    with torch.no_grad():
+        px = ctx.camera.project(model(**params).body25[0])
+    kp = ctx.keypoints
+    out = []
+    for limb, ends in _LIMB_ENDS.items():
+        for side in ("left", "right"):
+            idx = [BODY25_NAMES.index(f"{side}_{e}") for e in ends]
+            miss = [float((px[i] - kp[i, :2]).norm()) for i in idx if float(kp[i, 2]) >= cfg.init.kabsch_min_conf]
+            if miss and max(miss) > cfg.init.refit_limb_px:
+                out.append((side, limb, max(miss)))
+    return sorted(out, key=lambda t: -t[2])
+
+
+def _refit_stray_limbs(ctx, model, cfg: MethodConfig, best, zones, timings, freeze: tuple):
+    """A cold frame's chosen body ``best`` (``_Finished``) whose arm or leg misses its confident
+    end keypoints (``_stray_limbs``, ``init.refit_limb_px``): the search left that limb in a wrong
+    minimum (a hand behind the body, which the scan terms on the visible surface cannot pull back,
+    or an arm held against the furniture), where the energy prefers the limb on its keypoints.
+    Each such limb in turn, the largest miss first, is set to rest on the body kept so far, then
+    to each start of ``_REFIT_STARTS`` (rest, the limb forward, ...), and the warm schedule runs
+    from each; the lowest is kept when its choice energy is below the body's and it is as
+    plausible. Returns (the body kept, {limb: what happened}; {} when no limb missed)."""
+    stage_list = cfg.stage_list(True)
+    mirrored, swaps = ctx.labels_mirrored, ctx.limb_swaps
+    ctx.limb_swaps = best.limbs
+    set_labels(ctx, best.mirrored)
+    try:
+        stray = _stray_limbs(ctx, model, best.params, cfg) if stage_list else []
+        diag: dict = {}
+        names = model.body_joint_names
+        for side, limb, miss in stray:
+            tried = []   # (choice, params, flags, records) from each start
+            for start in _REFIT_STARTS[limb]:
+                q = {k: v.detach().clone() for k, v in best.params.items()}
+                _limb_at_rest(model, q, _REFIT_JOINTS[limb], (side,))
+                pose = q["body_pose"].view(1, -1, 3)
+                for part, aa in start.items():
+                    if f"{side}_{part}" in names:
+                        pose[0, names.index(f"{side}_{part}")] = torch.tensor(aa)
+                fl = list(best.flags)
+                records: list = []
+                _schedule(ctx, model, cfg, stage_list, q, zones, True, timings, records, fl, freeze)
+                tried.append((_choice(records), q, fl, records))
+            _choice_of_best, q, fl, records = min(tried, key=lambda r: r[0])
+            name = f"{side}_{limb[:-1]}"
+            refit = best._replace(choice=_choice(records), label=f"{best.label}, {name} refitted", params=q,
+                                  records=best.records + records, flags=fl,
+                                  out_of_range=check_body(model, q, cfg.plausibility),
+                                  unsupported=_support_reasons(ctx, model, q, cfg))
+            keep = refit.choice < best.choice and (refit.plausible or not best.plausible)
+            diag[name] = {"miss_px": round(miss, 1), "before": best.choice, "refitted": refit.choice, "kept": keep,
+                          "starts": [round(r[0], 1) for r in tried]}
+            if keep:
+                best = refit
+        return best, diag
+    finally:
+        ctx.limb_swaps = swaps
+        set_labels(ctx, mirrored)
 
 
 def _race(ctx, model, cfg: MethodConfig, stage, params, mirrored: bool, zones, warm, flags, timings, iters: int,
