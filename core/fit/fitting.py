@@ -371,13 +371,13 @@ def _exchange_limbs(ctx, model, cfg: MethodConfig, plausible: list, zones, timin
 
 
 # The body joints that move a limb pair of ``LIMBS``, by name in the body model; a stray limb's
-# refit rests the collar too (a refit with the collar as fitted found no better arm on the tuning frames).
+# refit rests the collar too (the collar as fitted can hold the arm where it was).
 _LIMB_JOINTS = {"arms": ("shoulder", "elbow", "wrist"), "legs": ("hip", "knee", "ankle", "foot")}
 _REFIT_JOINTS = {"arms": ("collar",) + _LIMB_JOINTS["arms"], "legs": _LIMB_JOINTS["legs"]}
 # The starts of a stray limb's refit (body_pose rotations of the side's joints on top of rest,
 # canonical axes as ``init.LEG_TEMPLATES``: -x brings a thigh or an upper arm forward): rest and
-# the arm forward or back; rest and seated legs. A race of a few iterations picked the wrong one
-# on a tuning frame, so each runs the whole warm schedule.
+# the arm forward or back; rest and seated legs. Each runs the whole warm schedule: a few
+# iterations do not tell them apart.
 _REFIT_STARTS = {"arms": ({}, {"shoulder": (-1.2, 0.0, 0.0)}, {"shoulder": (0.8, 0.0, 0.0)}),
                  "legs": ({}, {"hip": (-1.5, 0.0, 0.0), "knee": (1.5, 0.0, 0.0)})}
 # The BODY_25 keypoints at the far end of each limb (the elbow, wrist / knee, ankle).
@@ -414,8 +414,8 @@ def _stray_limbs(ctx, model, params: dict, cfg: MethodConfig) -> list[tuple[str,
 def _refit_stray_limbs(ctx, model, cfg: MethodConfig, best, zones, timings, freeze: tuple):
     """A cold frame's chosen body ``best`` (``_Finished``) whose arm or leg misses its confident
     end keypoints (``_stray_limbs``, ``init.refit_limb_px``): the search left that limb in a wrong
-    minimum (a hand behind the body, which the scan terms on the visible surface cannot pull back,
-    or an arm held against the furniture), where the energy prefers the limb on its keypoints.
+    minimum (a wrist a few tenths of a metre off while the rest of the body is on its keypoints),
+    and the energy prefers the limb where its keypoints are.
     Each such limb in turn, the largest miss first, is set to rest on the body kept so far, then
     to each start of ``_REFIT_STARTS`` (rest, the limb forward, ...), and the warm schedule runs
     from each; the lowest is kept when its choice energy is below the body's and it is as
