@@ -47,9 +47,9 @@ def test_a_refit_rests_one_side_of_the_limb_collar_included(anny_model):
 
 def test_an_arm_left_behind_the_body_is_refitted_onto_its_keypoints(anny_model):
     """The truth raises the left arm towards the camera; the chosen body has that arm swung back
-    behind the torso, its wrist far from the keypoint (as the search leaves a hand behind the
-    body, where the scan terms on the visible surface do not reach it). The refit from rest is
-    kept, with a lower choice energy, and puts the wrist near the truth."""
+    behind the torso, its wrist far from the keypoint (a wrong minimum of the search, made by
+    hand). The refit from rest is kept, with a lower choice energy, and puts the wrist near the
+    truth."""
     from core.fit.energy import Energy, make_context
     from core.fit.fitting import _Finished, _refit_stray_limbs
     from core.fit.scene_prep import prepare_scene
