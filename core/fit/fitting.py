@@ -288,7 +288,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     pool = plausible if plausible else finals
     # detected labels are the rule, mirrored ones the exception: their energy is weighed up
     best = min(pool, key=lambda f: f.weighed(icfg.mirror_energy_ratio))
-    limb_diag = limb_refits = None
+    limb_diag, limb_refits = None, {}
     if best.mirrored and not warm and icfg.limb_labels and ctx.keypoints_detected is not None:
         start_label, exchanged = _exchange_limbs(ctx, model, cfg, plausible, zones, timings, freeze)
         if exchanged:
@@ -298,9 +298,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
                          "tried": {f.limbs[0]: f.choice for f in exchanged},
                          "chosen": "mirrored" if best.mirrored else f"{best.limbs[0]} exchanged"}
     if not warm and icfg.refit_limb_px > 0 and ctx.keypoints is not None:
-        refitted, refit_diag = _refit_stray_limbs(ctx, model, cfg, best, zones, timings, freeze)
-        if refit_diag:
-            limb_refits = refit_diag
+        refitted, limb_refits = _refit_stray_limbs(ctx, model, cfg, best, zones, timings, freeze)
         if refitted is not best:
             finals.append(refitted)
             best = refitted
@@ -323,7 +321,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         "chosen": label}
     if limb_diag is not None:
         diagnostics["hypotheses"]["limb_labels"] = limb_diag
-    if limb_refits is not None:
+    if limb_refits:
         diagnostics["hypotheses"]["limb_refits"] = limb_refits
     if reasons:
         diagnostics["plausibility"] = reasons
@@ -429,10 +427,11 @@ def _refit_stray_limbs(ctx, model, cfg: MethodConfig, best, zones, timings, free
         diag: dict = {}
         names = model.body_joint_names
         for side, limb, miss in stray:
+            rested = {k: v.detach().clone() for k, v in best.params.items()}
+            _limb_at_rest(model, rested, _REFIT_JOINTS[limb], (side,))
             tried = []   # (choice, params, flags, records) from each start
             for start in _REFIT_STARTS[limb]:
-                q = {k: v.detach().clone() for k, v in best.params.items()}
-                _limb_at_rest(model, q, _REFIT_JOINTS[limb], (side,))
+                q = {k: v.clone() for k, v in rested.items()}
                 pose = q["body_pose"].view(1, -1, 3)
                 for part, aa in start.items():
                     if f"{side}_{part}" in names:
@@ -441,9 +440,9 @@ def _refit_stray_limbs(ctx, model, cfg: MethodConfig, best, zones, timings, free
                 records: list = []
                 _schedule(ctx, model, cfg, stage_list, q, zones, True, timings, records, fl, freeze)
                 tried.append((_choice(records), q, fl, records))
-            _choice_of_best, q, fl, records = min(tried, key=lambda r: r[0])
+            choice, q, fl, records = min(tried, key=lambda r: r[0])
             name = f"{side}_{limb[:-1]}"
-            refit = best._replace(choice=_choice(records), label=f"{best.label}, {name} refitted", params=q,
+            refit = best._replace(choice=choice, label=f"{best.label}, {name} refitted", params=q,
                                   records=best.records + records, flags=fl,
                                   out_of_range=check_body(model, q, cfg.plausibility),
                                   unsupported=_support_reasons(ctx, model, q, cfg))
