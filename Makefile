@@ -23,9 +23,13 @@ $(VENV)/.fz-ready: requirements.txt requirements-dev.txt requirements-detector.t
 demo: setup
 	$(FZ) demo --out out/demo
 
-# The whole suite (what CI runs): lint and type check first, then every test.
+# The whole suite (what CI runs): lint and type check first, then every test, spread over
+# TEST_WORKERS processes (pytest-xdist), one test file per process at a time so that a file's
+# fixtures are built once. Two halves the wall time on a 2-core machine; TEST_WORKERS=0 runs it
+# in this process.
+TEST_WORKERS ?= 2
 test: setup lint
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # The edit-test loop: no slow tests, no Blender (about a minute on a quiet 2-core machine).
 test-fast: setup
