@@ -97,6 +97,36 @@ def test_pose_prior_and_bending(anny_model):
     assert bending_prior(hyper, b) > bending_prior(bent, b)
 
 
+def test_the_seated_prior_pulls_each_leg_to_the_nearer_of_rest_and_seated(anny_model):
+    from core.fit.energy import seated_leg_mode
+
+    m = anny_model
+    J = m.body_joint_names
+    lim = m.joint_limits()
+    legs, modes = seated_leg_mode(m)
+    assert legs.tolist() == [[J.index("left_hip"), J.index("left_knee")], [J.index("right_hip"), J.index("right_knee")]]
+
+    def pose(left: float, right: float, elbow: float = 0.0):
+        """Hips flexed by -x, knees by +x radians (1.5: the seated start), one elbow bent."""
+        p = m.zero_params(1)["body_pose"].clone()
+        for side, a in (("left", left), ("right", right)):
+            p[0, 3 * J.index(f"{side}_hip")] = -a
+            p[0, 3 * J.index(f"{side}_knee")] = a
+        p[0, 3 * J.index("left_elbow") + 1] = elbow
+        return p
+
+    mixed = lambda p: float(pose_prior(p, lim, leg_modes=modes, leg_joints=legs))  # noqa: E731
+    rest_only = lambda p: float(pose_prior(p, lim))  # noqa: E731
+    assert rest_only(pose(1.5, 1.5)) == pytest.approx(4 * 1.5**2)
+    assert mixed(pose(1.5, 1.5)) == pytest.approx(0.0, abs=1e-6)    # seated costs as little as rest
+    assert mixed(pose(1.5, 0.0)) == pytest.approx(0.0, abs=1e-6)    # each leg picks its own mode
+    # a leg between the two is pulled to the nearer: 0.5 rad from rest, 1.0 from seated
+    assert mixed(pose(0.5, 0.0)) == pytest.approx(2 * 0.5**2, abs=1e-5)
+    assert mixed(pose(1.0, 0.0)) == pytest.approx(2 * 0.5**2, abs=1e-5)
+    # joints other than the legs keep the pull to rest
+    assert mixed(pose(1.5, 1.5, elbow=0.4)) == pytest.approx(rest_only(pose(0.0, 0.0, elbow=0.4)), abs=1e-5)
+
+
 def test_bad_parameters_give_clear_errors(anny_model):
     m = anny_model
     with pytest.raises(ParameterError, match="body_pose"):

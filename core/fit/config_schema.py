@@ -55,6 +55,8 @@ class TermsConfig:
     contact_sigma: float = field(default=0.05, metadata=_range(1e-6))
     contact_angle_deg: float = field(default=45.0, metadata=_range(0.0, 90.0))
     pose_limit_weight: float = field(default=1000.0, metadata=_range(0.0))  # beyond the joint limits
+    # the pose prior pulls each leg to the nearer of rest and the seated start's leg (false: to rest)
+    seated_prior: bool = True
     kp_zero_weight: list[int] = field(default_factory=lambda: [1, 8, 9, 12])  # BODY_25 neck, mid-hip, hips
     min_kp_conf: float = field(default=0.1, metadata=_range(0.0, 1.0))   # keypoints below: ignored
     # the shape prior's weight grows as the evidence shrinks: x (1 + shape_gain (1 - e)), with e in

@@ -22,6 +22,7 @@ from . import terms as T
 from .config_schema import MethodConfig
 from .correspondences import Correspondences
 from .field_of_view import LostCells, in_view
+from .init import LEG_TEMPLATES
 from .scan_clean import clean_scan, noise_sigma
 from .term_registry import TERMS, Evaluation
 
@@ -30,6 +31,21 @@ if TYPE_CHECKING:
     from .camera import Camera
     from .scene_prep import ScenePrep
 
+
+
+def seated_leg_mode(model: BodyModel) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """The pose prior's seated leg (``terms.seated_prior``): ((L, 2) int64 hip and knee joint
+    indices of each leg, (1, 2, 3) radians the seated start's hip and knee, ``LEG_TEMPLATES``),
+    or (None, None) for a model without those joints. Both legs' seated rotations are the same
+    (a flexion about +x), so one mode serves both."""
+    names = list(model.body_joint_names)
+    seated = LEG_TEMPLATES["seated"]
+    legs = [[names.index(f"{side}_{j}") for j in ("hip", "knee")] for side in ("left", "right")
+            if f"{side}_hip" in names and f"{side}_knee" in names]
+    if not legs:
+        return None, None
+    mode = torch.tensor([[seated["left_hip"], seated["left_knee"]]], dtype=torch.float32)
+    return torch.tensor(legs, dtype=torch.long), mode
 
 @dataclass(eq=False)
 class FrameContext:
@@ -157,6 +173,7 @@ class Energy:
         self.sunk_visible = sunk_visible   # the stage's ``sunk_visible`` (config_schema.StageConfig)
         self.volume = self.tcfg.volume
         self.limits = ctx.model.joint_limits()
+        self.leg_joints, self.leg_modes = seated_leg_mode(ctx.model) if self.tcfg.seated_prior else (None, None)
         self.bend = ctx.model.bend_joints()
         self.faces_t = ctx.model.faces
         self.vis_idx = torch.zeros(0, dtype=torch.long)

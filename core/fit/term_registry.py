@@ -64,6 +64,8 @@ class EnergyState(Protocol):
     ctx: Any
     corr: Correspondences
     limits: torch.Tensor
+    leg_joints: torch.Tensor | None   # the seated prior's legs and mode (energy.seated_leg_mode)
+    leg_modes: torch.Tensor | None
     bend: dict
     faces_t: torch.Tensor
     vis_idx: torch.Tensor
@@ -110,7 +112,8 @@ def _keypoints(ev: Evaluation):
 
 @register_term("pose_prior")
 def _pose_prior(ev: Evaluation):
-    return T.pose_prior_term(ev.params["body_pose"], ev.energy.limits, ev.terms_cfg.pose_limit_weight)
+    e = ev.energy
+    return T.pose_prior_term(ev.params["body_pose"], e.limits, ev.terms_cfg.pose_limit_weight, e.leg_modes, e.leg_joints)
 
 
 @register_term("bending")

@@ -77,9 +77,11 @@ def m2s(vertices: torch.Tensor, scan_world: torch.Tensor, sigma: float = 0.5, sq
     return gm(sq(vertices, scan_world), sigma).mean()
 
 
-def pose_prior_term(body_pose: torch.Tensor, limits: torch.Tensor, limit_weight: float = 100.0) -> torch.Tensor:
-    """Analytic pose prior (``core.body.pose_prior``): body_pose (1, 3J) radians -> rad^2."""
-    return pose_prior(body_pose, limits, limit_weight=limit_weight).mean()
+def pose_prior_term(body_pose: torch.Tensor, limits: torch.Tensor, limit_weight: float = 100.0,
+                    leg_modes: torch.Tensor | None = None, leg_joints: torch.Tensor | None = None) -> torch.Tensor:
+    """Analytic pose prior (``core.body.pose_prior``): body_pose (1, 3J) radians -> rad^2; with
+    ``leg_modes`` / ``leg_joints`` each leg is pulled to the nearer of rest and those modes."""
+    return pose_prior(body_pose, limits, limit_weight=limit_weight, leg_modes=leg_modes, leg_joints=leg_joints).mean()
 
 
 def bending_term(body_pose: torch.Tensor, bend_joints: dict) -> torch.Tensor:
