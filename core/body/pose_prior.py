@@ -1,8 +1,8 @@
 """An analytic pose prior that needs no licensed data.
 
 ``pose_prior`` = a weighted pull towards the neutral (rest) pose + a steep quadratic penalty on
-the part of each joint rotation beyond its anatomical limits (``joint_limits``). Given leg
-``modes``, each leg is pulled towards the nearest of rest and those modes instead (a max-mixture,
+the part of each joint rotation beyond its anatomical limits (``joint_limits``). Given
+``leg_modes``, each leg is pulled towards the nearest of rest and those modes instead (a max-mixture,
 as SMPLify's mixture prior takes its best component): a seated leg then costs as little as a
 straight one.
 ``bending_prior`` = SMPLify's elbow/knee term, exp(sign * theta)^2 summed over the bending

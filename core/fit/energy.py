@@ -32,7 +32,6 @@ if TYPE_CHECKING:
     from .scene_prep import ScenePrep
 
 
-
 def seated_leg_mode(model: BodyModel) -> tuple[torch.Tensor | None, torch.Tensor | None]:
     """The pose prior's seated leg (``terms.seated_prior``): ((L, 2) int64 hip and knee joint
     indices of each leg, (1, 2, 3) radians the seated start's hip and knee, ``LEG_TEMPLATES``),
