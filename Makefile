@@ -25,8 +25,8 @@ demo: setup
 
 # The whole suite (what CI runs): lint and type check first, then every test, spread over
 # TEST_WORKERS processes (pytest-xdist), one test file per process at a time so that a file's
-# fixtures are built once. Two halves the wall time on a 2-core machine; TEST_WORKERS=0 runs it
-# in this process.
+# fixtures are built once. Two workers halve the wall time on a 2-core machine; TEST_WORKERS=0
+# runs it in this process.
 TEST_WORKERS ?= 2
 test: setup lint
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile

@@ -120,7 +120,7 @@ def test_the_seated_prior_pulls_each_leg_to_the_nearer_of_rest_and_seated(anny_m
     assert rest_only(pose(1.5, 1.5)) == pytest.approx(4 * 1.5**2)
     assert mixed(pose(1.5, 1.5)) == pytest.approx(0.0, abs=1e-6)    # seated costs as little as rest
     assert mixed(pose(1.5, 0.0)) == pytest.approx(0.0, abs=1e-6)    # each leg picks its own mode
-    # a leg between the two is pulled to the nearer: 0.5 rad from rest, 1.0 from seated
+    # a leg between the two is pulled to the nearer: 0.5 rad from rest, or 0.5 rad from seated
     assert mixed(pose(0.5, 0.0)) == pytest.approx(2 * 0.5**2, abs=1e-5)
     assert mixed(pose(1.0, 0.0)) == pytest.approx(2 * 0.5**2, abs=1e-5)
     # joints other than the legs keep the pull to rest
