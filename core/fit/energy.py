@@ -46,6 +46,7 @@ def seated_leg_mode(model: BodyModel) -> tuple[torch.Tensor | None, torch.Tensor
     mode = torch.tensor([[seated["left_hip"], seated["left_knee"]]], dtype=torch.float32)
     return torch.tensor(legs, dtype=torch.long), mode
 
+
 @dataclass(eq=False)
 class FrameContext:
     """Per-frame data for the energies. World frame, metres; keypoints in colour pixels.
