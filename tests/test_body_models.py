@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from core.body.base import BODY25_NAMES, PART_NAMES
+from core.body.base import BODY25_NAMES, PART_NAMES, BodyModel
 from core.body.pose_prior import bending_prior, pose_prior
 from core.body.volume_points import internal_points
 from core.errors import ParameterError
@@ -52,6 +52,34 @@ def test_gradients_reach_every_parameter(anny_model):
     for k, v in p.items():
         assert v.grad is not None and torch.isfinite(v.grad).all() and v.grad.abs().sum() > 0, k
 
+
+def test_the_shape_tangent_is_exact_at_its_shape_and_first_order_near_it(anny_model):
+    m = anny_model
+    torch.manual_seed(0)
+    p = {k: torch.randn_like(v) * 0.2 for k, v in m.zero_params(1).items()}
+    p["betas"] = torch.tensor([[0.1, -0.2, 0.05, 0.2, -0.1, 0.15]])
+    tangent = m.shape_tangent(p["betas"])
+
+    def body_and_shape_gradient(tangent):
+        q = {k: v.clone().requires_grad_(True) for k, v in p.items()}
+        out = m(**q, tangent=tangent) if tangent is not None else m(**q)
+        (out.vertices.square().sum() + out.body25.square().sum()).backward()
+        return out.vertices.detach(), q["betas"].grad
+
+    exact_v, exact_g = body_and_shape_gradient(None)
+    tangent_v, tangent_g = body_and_shape_gradient(tangent)
+    assert torch.equal(exact_v, tangent_v)   # its value at its own shape is the rest model itself
+    # the central differences' gradient, to their float32 precision
+    assert torch.allclose(tangent_g, exact_g, rtol=1e-3, atol=0.05)
+    # away from its shape the error grows with the square of the step: a first-order model
+    errors = []
+    for step in (0.005, 0.01):
+        with torch.no_grad():
+            moved = dict(p, betas=p["betas"] + step)
+            errors.append(float((m(**moved).vertices - m(**moved, tangent=tangent).vertices).abs().max()))
+    assert errors[0] < 1e-4 and errors[1] < 4e-4
+    # the base class's default: a model whose shape is cheap as it is (SMPL-X) has none
+    assert BodyModel.shape_tangent(m, p["betas"]) is None
 
 def test_global_orient_and_transl(anny_model):
     m = anny_model

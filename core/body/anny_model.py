@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -134,6 +135,40 @@ def load_keypoint_regressor(topology: str, num_vertices: int) -> tuple[torch.Ten
     return torch.from_numpy(W), labels
 
 
+_REST_KEYS = ("rest_vertices", "rest_bone_heads", "rest_bone_poses")
+
+
+def _flat_rest(rest: dict) -> torch.Tensor:
+    """(B, D) the rest model's ``_REST_KEYS`` arrays, flattened and joined."""
+    return torch.cat([rest[k].flatten(1) for k in _REST_KEYS], 1)
+
+
+@dataclass(frozen=True)
+class RestTangent:
+    """Anny's rest model to first order about a shape (``AnnyBody.shape_tangent``).
+
+    betas0 (1, 6) the shape; value (1, D) the rest model there (``_flat_rest``); jacobian (D, 6)
+    its derivative; shapes: each array's shape without the batch axis. ``at`` is linear in the
+    shape, so an optimiser sees a smooth, consistent energy; the bone rotations it gives are
+    orthonormal only at ``betas0`` (a shape step of 0.05 moves the rest vertices by millimetres).
+    """
+
+    betas0: torch.Tensor
+    value: torch.Tensor
+    jacobian: torch.Tensor
+    shapes: dict
+
+    def at(self, betas: torch.Tensor) -> dict:
+        """The rest model's arrays for ``betas`` (B, 6), (B, ...) each, differentiable in ``betas``."""
+        flat = self.value + (betas - self.betas0) @ self.jacobian.T
+        out, start = {}, 0
+        for k in _REST_KEYS:
+            n = int(np.prod(self.shapes[k]))
+            out[k] = flat[:, start:start + n].reshape((-1,) + self.shapes[k])
+            start += n
+        return out
+
+
 class AnnyBody(BodyModel):
     """The default body model. See the module docstring for parameters and frames."""
 
@@ -145,10 +180,11 @@ class AnnyBody(BodyModel):
     _kp_regressor: torch.Tensor
     # ((betas shape, dtype, bytes), rest model) of the last no-grad ``betas`` (``_rest_model``)
     _rest_cache: tuple[tuple, dict[str, torch.Tensor]] | None
+    _tangent_cache: RestTangent | None   # the last ``shape_tangent``
 
     def __init__(self, topology: str = DEFAULT_TOPOLOGY, progress=None, _raw_model=None):
         super().__init__()
-        self._rest_cache = None
+        self._rest_cache = self._tangent_cache = None
         self.topology = topology
         self.anny = _raw_model if _raw_model is not None else build_anny(topology, progress)
         labels = list(self.anny.bone_labels)
@@ -172,17 +208,18 @@ class AnnyBody(BodyModel):
         self._rest_cache = None
 
     def train(self, mode: bool = True):
-        self._rest_cache = None  # Anny's rest model differs between train and eval mode
+        self._rest_cache = self._tangent_cache = None  # Anny's rest model differs between train and eval mode
         return super().train(mode)
 
     def _apply(self, fn, *args, **kwargs):
-        self._rest_cache = None  # .to(), .float(), ... change the numbers
+        self._rest_cache = self._tangent_cache = None  # .to(), .float(), ... change the numbers
         return super()._apply(fn, *args, **kwargs)
 
     # -- interface ---------------------------------------------------------------------------
-    def _run(self, global_orient=None, transl=None, body_pose=None, betas=None):
+    def _run(self, global_orient=None, transl=None, body_pose=None, betas=None, tangent=None):
         """Anny's raw forward pass plus what maps its frame to the world: (raw output dict,
-        G (B, 4, 4) float32 canonical -> world rigid transform (rotation about the root))."""
+        G (B, 4, 4) float32 canonical -> world rigid transform (rotation about the root));
+        ``tangent``: see ``forward``."""
         given = {k: v for k, v in dict(global_orient=global_orient, transl=transl, body_pose=body_pose, betas=betas).items() if v is not None}
         B = self.check_params(given)
         zeros = self.zero_params(B)
@@ -197,7 +234,7 @@ class AnnyBody(BodyModel):
         delta = torch.eye(4, dtype=bp.dtype, device=bp.device).repeat(B, len(self.bone_labels), 1, 1)
         delta = delta.index_put((torch.arange(B)[:, None], self._bone_index[None, :]),
                                 torch.nn.functional.pad(R_joint_anny, (0, 1, 0, 1)) + _hom_corner(bp))
-        out = self._rest_model(be)
+        out = self._rest_model(be, tangent)
         transforms, bone_poses = self.anny.get_bone_transforms(delta, out["rest_bone_poses"])
         verts = self.anny.get_skinned_vertices(out["rest_vertices"].expand(B, -1, -1), transforms)
         out = dict(out, vertices=verts, bone_poses=bone_poses)
@@ -209,12 +246,39 @@ class AnnyBody(BodyModel):
         G[:, 3, 3] = 1.0
         return out, G
 
-    def _rest_model(self, betas: torch.Tensor) -> dict:
-        """Anny's rest model (rest vertices, bone heads and poses, Anny frame) for ``betas`` (B, 11).
+    def shape_tangent(self, betas: torch.Tensor, step: float = 1e-3, reuse_within: float = 2e-3) -> RestTangent:
+        """Anny's rest model to first order about ``betas`` (1, 6): its value there and its
+        Jacobian by central differences of ``step`` (12 rest models without a gradient, about
+        15 ms). ``forward(..., tangent=...)`` then takes the rest model from it: a fit whose
+        shape is free pays the rest model's gradient (half of a forward and backward pass) once
+        per outer step instead of at every evaluation (see ``RestTangent``). The last tangent is
+        returned again while no shape parameter is more than ``reuse_within`` from its shape
+        (the rest vertices are then within 0.05 mm of exact)."""
+        last = self._tangent_cache
+        if (last is not None and last.betas0.shape == betas.shape
+                and float((betas.detach() - last.betas0).abs().max()) <= reuse_within):
+            return last
+        with torch.no_grad():
+            b0 = betas.detach().clone()
+            cols = []
+            for i in range(b0.shape[1]):
+                e = torch.zeros_like(b0)
+                e[:, i] = step
+                cols.append((_flat_rest(self._rest_model(b0 + e)) - _flat_rest(self._rest_model(b0 - e))) / (2 * step))
+            r0 = self._rest_model(b0)   # last, so the no-grad cache holds the shape itself
+        shapes = {k: tuple(r0[k].shape[1:]) for k in _REST_KEYS}
+        self._tangent_cache = RestTangent(b0, _flat_rest(r0), torch.stack(cols, -1)[0], shapes)
+        return self._tangent_cache
+
+    def _rest_model(self, betas: torch.Tensor, tangent: RestTangent | None = None) -> dict:
+        """Anny's rest model (rest vertices, bone heads and poses, Anny frame) for ``betas`` (B, 6),
+        or with ``tangent`` its first-order model (``shape_tangent``).
 
         It depends on the shape only and is a third of a forward pass, so it is kept for the last
         ``betas`` seen without a gradient (stages that freeze the shape, and every no-grad pass).
         """
+        if tangent is not None:
+            return tangent.at(betas)
         cacheable = not (betas.requires_grad and torch.is_grad_enabled())
         key = (tuple(betas.shape), betas.dtype, betas.detach().cpu().numpy().tobytes()) if cacheable else None
         if key is not None and self._rest_cache is not None and self._rest_cache[0] == key:
@@ -229,9 +293,11 @@ class AnnyBody(BodyModel):
             self._rest_cache = (key, {k: v.detach() for k, v in rest.items()})
         return rest
 
-    def forward(self, global_orient=None, transl=None, body_pose=None, betas=None) -> BodyOutput:
-        """See ``BodyModel``. Returns vertices (B, V, 3), joints = Anny's 104 bone heads, BODY_25."""
-        out, G = self._run(global_orient, transl, body_pose, betas)
+    def forward(self, global_orient=None, transl=None, body_pose=None, betas=None,
+                tangent: RestTangent | None = None) -> BodyOutput:
+        """See ``BodyModel``. Returns vertices (B, V, 3), joints = Anny's 104 bone heads, BODY_25.
+        ``tangent`` (``shape_tangent``): the rest model to first order about its shape, not exact."""
+        out, G = self._run(global_orient, transl, body_pose, betas, tangent)
         C = self._to_canon
         R, t = G[:, :3, :3] @ C, G[:, None, :3, 3]  # Anny frame -> world
 

@@ -148,6 +148,13 @@ class BodyModel(torch.nn.Module):
     def forward(self, *args: Any, **params: Any) -> BodyOutput:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def shape_tangent(self, betas: torch.Tensor) -> Any | None:
+        """A first-order model of the shape-dependent part of ``forward`` about ``betas`` (1,
+        num_betas), for ``forward(..., tangent=...)``, where that part is costly to differentiate
+        (Anny's rest model). None (the default): it is cheap as it is (SMPL-X's blend shapes are
+        linear), and ``forward`` takes no ``tangent``."""
+        return None
+
     def rest_mesh(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Template: (V, 3) float32 vertices (rest pose, mean shape, canonical frame) and (F, 3) faces."""
         with torch.no_grad():

@@ -243,6 +243,9 @@ class OptimConfig:
     rel_tol: float = field(default=1e-4, metadata=_range(0.0))  # stop a stage below this change
     divergence_factor: float = field(default=100.0, metadata=_range(1.0))  # loss above: restore, flag
     threads: int = field(default=1, metadata=_range(0, 256))    # torch CPU threads per fit (0: torch's)
+    # between refreshes, a free shape's costly part of the body model (Anny's rest model) is
+    # taken to first order about the outer step's shape (BodyModel.shape_tangent); false: exact
+    shape_tangent: bool = True
 
 
 @dataclass

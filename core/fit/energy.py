@@ -180,6 +180,7 @@ class Energy:
         self.dense_vis_idx = torch.zeros(0, dtype=torch.long)
         self.vis_nonhead_idx = torch.zeros(0, dtype=torch.long)
         self.contact_normals: torch.Tensor | None = None   # set by ``refresh``
+        self.tangent = None   # the shape's first-order model until the next refresh (``refresh``)
         self.last_terms: dict = {}
         self.term_seconds: dict = {}
         self.evaluations = 0
@@ -196,11 +197,17 @@ class Energy:
         """(P, 3) the points the FZ / TSV terms match: internal points (volume) or vertices."""
         return internal_points(verts[None], self.ctx.model.volume_pairs)[0] if self.volume else verts
 
-    def forward(self):
-        return self.ctx.model(**self.params)
+    def forward(self, tangent=None):
+        """The body at ``params``; with ``tangent`` (``BodyModel.shape_tangent``) its shape to first order."""
+        return self.ctx.model(**self.params, tangent=tangent) if tangent is not None else self.ctx.model(**self.params)
 
     def refresh(self) -> None:
-        """Recompute visibility (and contact normals) from the current parameters."""
+        """Recompute visibility (and contact normals) from the current parameters, and, when the
+        shape is optimised and ``optim.shape_tangent`` is on, the shape's first-order model that
+        the evaluations until the next refresh use (``BodyModel.shape_tangent``)."""
+        betas = self.params.get("betas")
+        self.tangent = (self.ctx.model.shape_tangent(betas)
+                        if self.ctx.cfg.optim.shape_tangent and betas is not None and betas.requires_grad else None)
         with torch.no_grad():
             out = self.forward()
             v = out.vertices[0]
@@ -236,7 +243,7 @@ class Energy:
         clock = time.perf_counter
         secs = self.term_seconds
         t0 = clock()
-        out = self.forward()
+        out = self.forward(self.tangent)
         verts, body25 = out.vertices[0], out.body25[0]
         if not bool(torch.isfinite(verts).all()):
             self.evaluations += 1
