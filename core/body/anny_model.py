@@ -150,7 +150,8 @@ class RestTangent:
     betas0 (1, 6) the shape; value (1, D) the rest model there (``_flat_rest``); jacobian (D, 6)
     its derivative; shapes: each array's shape without the batch axis. ``at`` is linear in the
     shape, so an optimiser sees a smooth, consistent energy; the bone rotations it gives are
-    orthonormal only at ``betas0`` (a shape step of 0.05 moves the rest vertices by millimetres).
+    orthonormal only at ``betas0``. Its error grows with the square of the shape step: under
+    0.1 mm at 0.01 in every parameter, about 1 cm at 0.05 (measured at one shape).
     """
 
     betas0: torch.Tensor
