@@ -1,4 +1,6 @@
-"""Forward and forward+backward time per body model at batch 1 and 8 (medians of 20 runs).
+"""Forward and forward+backward time per body model at batch 1 and 8 (medians of 20 runs), and
+for a model with a shape tangent (Anny, ``BodyModel.shape_tangent``) also with it: what a fit's
+evaluations cost where the shape is free.
 
     .venv/bin/python benchmarks/bench_body_models.py [--smplx PATH]
 
@@ -17,14 +19,15 @@ import torch  # noqa: E402
 from core.body import load_body_model  # noqa: E402
 
 
-def time_model(model, batch, reps=20):
+def time_model(model, batch, reps=20, tangent=False):
     fwd, fb = [], []
     p = model.zero_params(batch, requires_grad=True)
+    extra = {"tangent": model.shape_tangent(p["betas"][:1])} if tangent else {}
     for _ in range(3):
-        model(**p).vertices.sum().backward()
+        model(**p, **extra).vertices.sum().backward()
     for _ in range(reps):
         t0 = time.perf_counter()
-        out = model(**p)
+        out = model(**p, **extra)
         t1 = time.perf_counter()
         out.vertices.sum().backward()
         t2 = time.perf_counter()
@@ -52,9 +55,13 @@ def main():
     print("| model | vertices | batch | forward ms | forward+backward ms |")
     print("|---|---|---|---|---|")
     for m in models:
+        has_tangent = m.shape_tangent(m.zero_params(1)["betas"]) is not None
         for b in (1, 8):
             f, fb = time_model(m, b)
             print(f"| {m.name} | {m.num_vertices} | {b} | {f:.2f} | {fb:.2f} |")
+            if has_tangent:
+                f, fb = time_model(m, b, tangent=True)
+                print(f"| {m.name}, shape tangent | {m.num_vertices} | {b} | {f:.2f} | {fb:.2f} |")
 
 
 if __name__ == "__main__":
