@@ -249,26 +249,25 @@ class AnnyBody(BodyModel):
 
     def shape_tangent(self, betas: torch.Tensor, step: float = 1e-3, reuse_within: float = 2e-3) -> RestTangent:
         """Anny's rest model to first order about ``betas`` (1, 6): its value there and its
-        Jacobian by central differences of ``step`` (12 rest models without a gradient, about
-        15 ms). ``forward(..., tangent=...)`` then takes the rest model from it: a fit whose
-        shape is free pays the rest model's gradient (half of a forward and backward pass) once
-        per outer step instead of at every evaluation (see ``RestTangent``). The last tangent is
-        returned again while no shape parameter is more than ``reuse_within`` from its shape
-        (the rest vertices are then within 0.05 mm of exact)."""
+        Jacobian by central differences of ``step`` (12 rest models without a gradient, as one
+        batch: about 7 ms). ``forward(..., tangent=...)`` then takes the rest model from it: a
+        fit whose shape is free pays the rest model's gradient (half of a forward and backward
+        pass) once per outer step instead of at every evaluation (see ``RestTangent``). The last
+        tangent is returned again while no shape parameter is more than ``reuse_within`` from
+        its shape (the rest vertices are then within 0.05 mm of exact)."""
         last = self._tangent_cache
         if (last is not None and last.betas0.shape == betas.shape
                 and float((betas.detach() - last.betas0).abs().max()) <= reuse_within):
             return last
         with torch.no_grad():
             b0 = betas.detach().clone()
-            cols = []
-            for i in range(b0.shape[1]):
-                e = torch.zeros_like(b0)
-                e[:, i] = step
-                cols.append((_flat_rest(self._rest_model(b0 + e)) - _flat_rest(self._rest_model(b0 - e))) / (2 * step))
+            e = torch.eye(b0.shape[1], dtype=b0.dtype, device=b0.device) * step
+            ends = _flat_rest(self._rest_model(torch.cat([b0 + e, b0 - e])))   # one batch of 12
+            n = b0.shape[1]
+            jacobian = ((ends[:n] - ends[n:]) / (2 * step)).T
             r0 = self._rest_model(b0)   # last, so the no-grad cache holds the shape itself
         shapes = {k: tuple(r0[k].shape[1:]) for k in _REST_KEYS}
-        self._tangent_cache = RestTangent(b0, _flat_rest(r0), torch.stack(cols, -1)[0], shapes)
+        self._tangent_cache = RestTangent(b0, _flat_rest(r0), jacobian.contiguous(), shapes)
         return self._tangent_cache
 
     def _rest_model(self, betas: torch.Tensor, tangent: RestTangent | None = None) -> dict:
