@@ -229,6 +229,10 @@ class InitConfig:
     kabsch_behind: float = field(default=0.06, metadata=_range(0.0, 0.5))  # joint centre behind the skin, m
     screen_iter: int = field(default=10, metadata=_range(0))  # race the starts this many iterations (0: whole stage)
     keep: int = field(default=2, metadata=_range(1, 16))      # best starts of the race that run the whole schedule
+    # a kept start stops after the first stage when its choice energy there is over this many
+    # times the lowest of the kept starts before it; it finishes after all when no finished body
+    # is plausible (0: every kept start finishes)
+    prune_ratio: float = field(default=2.0, metadata=_range(0.0))
     weights: InitWeights = field(default_factory=InitWeights)
 
 
@@ -424,6 +428,9 @@ def validate(cfg: MethodConfig, where: str = "") -> MethodConfig:
     if unknown:
         raise ParameterError(f"{w}config key 'init.choose_without': unknown term '{unknown[0]}' "
                              f"(known: {', '.join(TERMS)})")
+    if 0.0 < cfg.init.prune_ratio < 1.0:
+        raise ParameterError(f"{w}config key 'init.prune_ratio': {cfg.init.prune_ratio!r} must be 0 (off) or at "
+                             "least 1 (a ratio to the lowest choice energy)")
     if cfg.warm_start.stages is not None:
         for n in cfg.warm_start.stages:
             if n not in cfg.stages:

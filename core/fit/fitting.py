@@ -204,12 +204,18 @@ def _choice(records: list, whole: bool = False) -> float:
     return float(last.get("choice", float("inf")))
 
 
-def _schedule(ctx, model, cfg, stage_list, params, zones, warm, timings, records, flags, freeze=()) -> None:
-    """Run ``stage_list`` on ``params`` (in place), appending a record per stage to ``records``."""
+def _schedule(ctx, model, cfg, stage_list, params, zones, warm, timings, records, flags, freeze=(),
+              stop=None) -> int:
+    """Run ``stage_list`` on ``params`` (in place), appending a record per stage to ``records``.
+    ``stop(record)``, when given, is asked after the first stage (when more follow) whether to
+    stop there. Returns how many stages ran."""
     for pos, (name, st) in enumerate(stage_list):
         ahead = "stage" if pos + 1 < len(stage_list) and _weights_fz(stage_list[pos + 1][1]) else None
         rep, energy, dt = _run_stage(ctx, model, cfg, name, st, params, zones, warm, flags, ahead, freeze=freeze)
         _record(timings, records, name, rep, energy, dt, flags)
+        if stop is not None and pos == 0 and len(stage_list) > 1 and stop(records[-1]):
+            return 1
+    return len(stage_list)
 
 
 class _Finished(NamedTuple):
@@ -271,7 +277,37 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     else:
         label, q, mirrored = starts[0]
         kept = [(float("inf"), label, {k: v.detach().clone() for k, v in q.items()}, mirrored, None, None, [])]
-    finals = []
+    finals: list = []
+    lowest: dict = {}     # stage name -> the lowest weighed choice energy there so far
+    parked: list = []     # starts left behind by ``init.prune_ratio``: (label, q, mirrored, records, flags, stages)
+    pruned: list = []     # what ``diagnostics`` says about them
+
+    def finish(label, q, mirrored, records, fl, rest, stop=None) -> None:
+        with labels(ctx, mirrored):
+            ran = _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze, stop=stop)
+        if ran < len(rest):
+            parked.append((label, q, mirrored, records, fl, rest[ran:]))
+            return
+        finals.append(_Finished(_choice(records), label, q, mirrored, records, fl,
+                                check_body(model, q, cfg.plausibility), _support_reasons(ctx, model, q, cfg),
+                                limbs=tuple(ctx.limb_swaps)))
+
+    def behind(label, mirrored):
+        """``stop`` of a start's schedule: it stops after the first stage when its choice energy
+        there (weighed like ``_Finished.weighed``) is over ``init.prune_ratio`` times the lowest of
+        the starts before it. The first stage, whole, ranks the starts well (on the tuning sets
+        the chosen body was at most 1.42 times the lowest there); a later stage's energy can rank
+        them otherwise than the end (the depth stage's up to 3.1 times)."""
+        def stop(record) -> bool:
+            choice = record["choice"] / icfg.mirror_energy_ratio if mirrored else record["choice"]
+            best = lowest.get(record["name"], float("inf"))
+            if np.isfinite(best) and best > 0 and choice > icfg.prune_ratio * best:
+                pruned.append({"start": label, "after": record["name"], "ratio": round(choice / best, 2)})
+                return True
+            lowest[record["name"]] = min(best, choice)
+            return False
+        return stop
+
     for _race_loss, label, q, mirrored, rep, energy, fl in kept:
         records: list = []
         if rep is not None and screen == 0:   # the race ran the whole first stage
@@ -279,11 +315,13 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
             rest = stage_list[1:]
         else:
             rest = stage_list
-        with labels(ctx, mirrored):
-            _schedule(ctx, model, cfg, rest, q, zones, warm, timings, records, fl, freeze)
-        loss = _choice(records)
-        finals.append(_Finished(loss, label, q, mirrored, records, fl, check_body(model, q, cfg.plausibility),
-                                _support_reasons(ctx, model, q, cfg), limbs=tuple(ctx.limb_swaps)))
+        prune = icfg.prune_ratio > 0 and rest is stage_list
+        finish(label, q, mirrored, records, fl, rest, behind(label, mirrored) if prune else None)
+    if parked and not any(f.plausible for f in finals):
+        # the pruning judged on energy alone: with no plausible body finished, the others finish too
+        for label, q, mirrored, records, fl, rest in parked:
+            finish(label, q, mirrored, records, fl, rest)
+            pruned = [p for p in pruned if p["start"] != label]
     plausible = [f for f in finals if f.plausible]
     pool = plausible if plausible else finals
     # detected labels are the rule, mirrored ones the exception: their energy is weighed up
@@ -319,6 +357,8 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
                       "implausible": f.out_of_range + f.unsupported, "mirrored": bool(f.mirrored),
                       "stage_choices": {r["name"]: r["choice"] for r in f.records}} for f in finals],
         "chosen": label}
+    if pruned:
+        diagnostics["hypotheses"]["pruned"] = pruned
     if limb_diag is not None:
         diagnostics["hypotheses"]["limb_labels"] = limb_diag
     if limb_refits:
