@@ -54,7 +54,7 @@ def _stages_of(ran, start):
     return [stage for s, stage in ran if s == start]
 
 
-def test_starts_far_behind_stop_after_the_stage_that_shows_it(monkeypatch):
+def test_starts_far_behind_after_the_first_stage_stop_there(monkeypatch):
     ran = _fake_stages(monkeypatch)
     chosen, hyp = _fit(load_config("smplify-d", ["init.prune_ratio=2"]))
     assert _stages_of(ran, 0) == ["race", "body", "depth", "refine"]

@@ -250,7 +250,9 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     of the init (``[(label, params, mirrored)]``, ``mirrored``: the start's keypoints have left
     and right exchanged, ``keypoint_labels.py``; none: ``params`` alone) runs ``init.screen_iter``
     iterations of the first stage (0: the whole stage); the ``init.keep`` lowest, and the
-    lowest with mirrored labels (``_kept_starts``), run the whole schedule; the one
+    lowest with mirrored labels (``_kept_starts``), run the whole schedule (one whose first stage
+    ends over ``init.prune_ratio`` times the lowest of those before it stops there, and
+    finishes only when no finished body is plausible); the one
     with the lowest choice energy (the last stage's final energy, the method's whole energy less
     the terms of ``init.choose_without``; a mirrored one's divided by
     ``init.mirror_energy_ratio``) among the plausible ones wins (``plausibility.py``: inside the
@@ -295,9 +297,8 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     def behind(label, mirrored):
         """``stop`` of a start's schedule: it stops after the first stage when its choice energy
         there (weighed like ``_Finished.weighed``) is over ``init.prune_ratio`` times the lowest of
-        the starts before it. The first stage, whole, ranks the starts well (on the tuning sets
-        the chosen body was at most 1.42 times the lowest there); a later stage's energy can rank
-        them otherwise than the end (the depth stage's up to 3.1 times)."""
+        the starts before it. The whole first stage ranks the starts as the end does; a later
+        stage's energy can rank them otherwise (docs/method.md, section D)."""
         def stop(record) -> bool:
             choice = record["choice"] / icfg.mirror_energy_ratio if mirrored else record["choice"]
             best = lowest.get(record["name"], float("inf"))
