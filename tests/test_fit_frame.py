@@ -140,8 +140,11 @@ def test_init_race_and_warm_start_freeze(setup):
     hyp = res.diagnostics["hypotheses"]
     labels = {r["start"] for r in hyp["raced"]}
     assert {"sweep, straight legs", "sweep turned, straight legs", "sweep, seated legs"} <= labels
-    # the two best with the labels as detected, and the best with them mirrored (keypoint_labels.py)
-    assert len(hyp["finished"]) == 3 and sum("mirrored labels" in f["start"] for f in hyp["finished"]) == 1
+    # the two best with the labels as detected, and the best with them mirrored (keypoint_labels.py),
+    # each finished or stopped after the first stage far behind (init.prune_ratio)
+    kept = [f["start"] for f in hyp["finished"]] + [p["start"] for p in hyp.get("pruned", [])]
+    assert len(kept) == 3 and sum("mirrored labels" in k for k in kept) == 1
+    assert all(p["after"] == "body" and p["ratio"] > cfg.init.prune_ratio for p in hyp.get("pruned", []))
     choice = {f["start"]: f["choice"] for f in hyp["finished"]}
     weighed = {k: v / cfg.init.mirror_energy_ratio if "mirrored labels" in k else v for k, v in choice.items()}
     assert weighed[hyp["chosen"]] == min(weighed.values())

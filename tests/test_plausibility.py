@@ -64,7 +64,10 @@ def test_a_giant_scan_gives_an_implausible_body_with_the_flag(anny_model, tmp_pa
     kp = frame.keypoints.copy()
     kp[:, :2] = (kp[:, :2] - uv_mid) * k + uv_mid
     giant = dataclasses.replace(frame, scan_world=scan, scan_cam=cam.to_cam_np(scan).astype(np.float32), keypoints=kp)
-    res = fit_frame(giant, prep, m, cfg)
+    # the labels as detected only: the start fitted to them mirrored can end inside the human
+    # range by leaving its limbs 85-120 px off their keypoints, and a plausible body is chosen
+    # before an implausible one; this case is the body that follows the giant
+    res = fit_frame(giant, prep, m, load_config("smplify-d", FAST + ["init.mirror_labels=false"]))
     assert res.status == "ok"
     assert "implausible" in res.flags
     reasons = res.diagnostics["plausibility"]
