@@ -218,6 +218,13 @@ def _schedule(ctx, model, cfg, stage_list, params, zones, warm, timings, records
     return len(stage_list)
 
 
+def _weighed(choice: float, exception: bool, ratio: float) -> float:
+    """A choice energy as the hypotheses compare it: labels other than the detected ones
+    (``exception``: mirrored, or with a limb pair exchanged by ``_exchange_limbs``) are the
+    exception, so their energy is divided by ``ratio`` (``init.mirror_energy_ratio``)."""
+    return choice / ratio if exception else choice
+
+
 class _Finished(NamedTuple):
     """A start that ran the whole schedule (``_fit_hypotheses``)."""
 
@@ -238,10 +245,8 @@ class _Finished(NamedTuple):
         return not (self.out_of_range or self.unsupported)
 
     def weighed(self, ratio: float) -> float:
-        """The choice energy the hypotheses compare: labels other than the detected ones (mirrored,
-        or with a limb pair exchanged by ``_exchange_limbs``) are the exception, so their energy
-        is divided by ``ratio`` (``init.mirror_energy_ratio``)."""
-        return self.choice / ratio if (self.mirrored or self.exchanged) else self.choice
+        """``_weighed`` of this body's choice energy."""
+        return _weighed(self.choice, self.mirrored or self.exchanged, ratio)
 
 
 def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidates, zones, warm, flags,
@@ -280,7 +285,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         label, q, mirrored = starts[0]
         kept = [(float("inf"), label, {k: v.detach().clone() for k, v in q.items()}, mirrored, None, None, [])]
     finals: list = []
-    lowest: dict = {}     # stage name -> the lowest weighed choice energy there so far
+    lowest = [float("inf")]   # the lowest weighed first-stage choice energy of the kept starts so far
     parked: list = []     # starts left behind by ``init.prune_ratio``: (label, q, mirrored, records, flags, stages)
     pruned: list = []     # what ``diagnostics`` says about them
 
@@ -300,12 +305,11 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         the starts before it. The whole first stage ranks the starts as the end does; a later
         stage's energy can rank them otherwise (docs/method.md, section D)."""
         def stop(record) -> bool:
-            choice = record["choice"] / icfg.mirror_energy_ratio if mirrored else record["choice"]
-            best = lowest.get(record["name"], float("inf"))
+            choice, best = _weighed(record["choice"], mirrored, icfg.mirror_energy_ratio), lowest[0]
             if np.isfinite(best) and best > 0 and choice > icfg.prune_ratio * best:
                 pruned.append({"start": label, "after": record["name"], "ratio": round(choice / best, 2)})
                 return True
-            lowest[record["name"]] = min(best, choice)
+            lowest[0] = min(best, choice)
             return False
         return stop
 
@@ -322,7 +326,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         # the pruning judged on energy alone: with no plausible body finished, the others finish too
         for label, q, mirrored, records, fl, rest in parked:
             finish(label, q, mirrored, records, fl, rest)
-            pruned = [p for p in pruned if p["start"] != label]
+        pruned.clear()
     plausible = [f for f in finals if f.plausible]
     pool = plausible if plausible else finals
     # detected labels are the rule, mirrored ones the exception: their energy is weighed up
