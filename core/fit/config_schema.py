@@ -199,6 +199,9 @@ class InitConfig:
     yaw_sweep_deg: float = field(default=30.0, metadata=_range(0.0, 360.0))  # headings tried (0: facing only)
     postures: list[str] = field(default_factory=lambda: ["upright", "supine"],
                                 metadata=_range(choices=("upright", "supine", "prone")))
+    # each sweep entry is moved across the view so its 2D torso centres on the detected one
+    # before it is scored: the sweep compares postures and headings, not placements
+    sweep_centred: bool = True
     always_flip: bool = True         # also fit the start turned 180 deg; the first stage picks
     world_up: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
     legs: list[str] = field(default_factory=lambda: ["straight", "seated"],

@@ -338,9 +338,36 @@ def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base:
         for y in (np.arange(0.0, 360.0, step) if step > 0 else [0.0]):
             Ry = turn_about(Rp, up, np.deg2rad(y))
             q = _init_params(ctx.model, Ry, target, base)
+            if icfg.sweep_centred:
+                _centre_on_torso(ctx, q)
             with torch.no_grad():
                 sweep.append((float(_torso_loss(ctx, q, target, icfg, TORSO + FACE)()), float(y), Ry))
         bests[posture] = min(sweep, key=lambda t: t[0])
     posture = min(bests, key=lambda k: bests[k][0])   # the first posture on a tie, as a single sweep
     loss, yaw, R = bests[posture]
     return R, yaw, {"posture": posture, "yaw_deg": yaw, "loss": loss}, {k: (b[2], b[1]) for k, b in bests.items()}
+
+
+def _centre_on_torso(ctx, p: dict) -> None:
+    """Move ``p``'s translation (in place) across the camera's view, at the body's depth, so that
+    its projected torso joints centre on the detected ones (``ctx.keypoints``, confident torso
+    joints only). Without it a sweep entry keeps its root on the depth target, and a posture is
+    scored on where the target puts its torso rather than on its shape: with only the upper body
+    seen (the scan mean near the chest), an upright body's shoulders land high above their
+    keypoints and a body lying towards the camera wins the sweep."""
+    kp = ctx.keypoints.numpy()
+    ok = [j for j in TORSO if kp[j, 2] > 0]
+    if not ok:
+        return
+    cam = ctx.camera
+    with torch.no_grad():
+        joints_cam = cam.to_cam_np(ctx.model(**p).body25[0, ok].numpy())
+    uv, z = cam.project_cam_np(joints_cam)
+    depth = float(np.mean(z))
+    if depth <= 0.1:
+        return
+    du, dv = kp[ok, :2].mean(0) - uv.mean(0)
+    centre = joints_cam.mean(0)
+    moved = centre + np.array([du / cam.fx * depth, dv / cam.fy * depth, 0.0])
+    shift = cam.to_world_np(moved[None])[0] - cam.to_world_np(centre[None])[0]
+    p["transl"] += torch.as_tensor(shift, dtype=torch.float32)[None]
