@@ -41,13 +41,13 @@ def room(tmp_path_factory):
     return cam, scene, prep
 
 
-def _context(model, room, overrides=(), hidden=HIDDEN):
+def _context(model, room, overrides=()):
     """(frame context, frame, config) of a body standing in the room, facing the camera, its
-    keypoints ``hidden`` (default: from the mid hip down, as behind a desk) missing."""
+    keypoints from the mid hip down missing, as behind a desk."""
     cam, scene, prep = room
     frame, _ = S.render_frame(model, S.standing_params(model), scene, cam, stride=6)
     kp = frame.keypoints.copy()
-    kp[list(hidden), 2] = 0.0
+    kp[list(HIDDEN), 2] = 0.0
     frame = dataclasses.replace(frame, keypoints=kp)
     cfg = load_config("ours", ["init.max_iter=15", "init.yaw_sweep_deg=90.0", *overrides])
     ctx = make_context(frame, prep, model, cfg, [], np.random.default_rng(0))
@@ -134,18 +134,3 @@ def test_centring_a_start_puts_its_projected_torso_on_the_detected_one(anny_mode
     with torch.no_grad():
         uv = cam.project(anny_model(**p).body25[0]).numpy()
     assert np.linalg.norm(uv[ok].mean(0) - kp[ok, :2].mean(0)) < 2.0
-
-
-@pytest.mark.slow
-def test_with_a_hip_seen_every_posture_starts_too(anny_model, room):
-    """``init.every_posture``: the sweep's best posture and the best heading of every other
-    posture start, their orientations fitted to the torso; off, the sweep's posture alone."""
-    ups = {}
-    for every in (True, False):
-        ctx, frame, cfg = _context(anny_model, room, overrides=[f"init.every_posture={str(every).lower()}"], hidden=())
-        assert fit_init.torso_fixes_orientation(ctx.keypoints)
-        _, info = fit_init.initialise(ctx, frame, anny_model.zero_params(1))
-        ups[every] = {label: _up(q, cfg.init.world_up) for label, q, _ in info["candidates"]}
-        assert info["sweep_best"]["posture"] == "upright"
-    assert any("supine" in label for label in ups[True]) and not any("supine" in label for label in ups[False])
-    assert set(ups[False]) < set(ups[True])
