@@ -525,9 +525,7 @@ def _heading_of(label: str) -> str:
 def _distinct_first(raced: list, keep: int) -> list:
     """``keep`` of ``raced`` (sorted by loss, the label at index 1): the lowest of each heading
     (``_heading_of``) first, in race order, then the others in race order."""
-    firsts: list = []
-    rest: list = []
-    seen: set = set()
+    firsts, rest, seen = [], [], set()
     for r in raced:
         h = _heading_of(r[1])
         (rest if h in seen else firsts).append(r)
