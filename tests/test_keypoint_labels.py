@@ -328,23 +328,3 @@ def test_a_cold_frame_with_the_arms_swapped_alone_is_not_fitted_mirrored(anny_mo
     print("V2V mm:", {k: round(v, 1) for k, v in err.items()})
     assert err["exchanged"] < 40.0
     assert err["mirrored"] > err["exchanged"] + 50.0
-
-
-def test_distinct_kept_starts_come_from_different_headings_first():
-    from core.fit.fitting import _heading_of, _kept_starts
-
-    assert _heading_of("sweep supine turned, seated legs") == "sweep supine turned"
-    assert _heading_of("sweep, mirrored labels, straight legs") == "sweep, mirrored labels"
-    assert _heading_of("start") == "start"
-
-    def start(loss, label, mirrored=False):
-        return (loss, label, {}, mirrored, None, None, [])
-
-    raced = [start(1.0, "sweep, seated legs"), start(2.0, "sweep, straight legs"),
-             start(3.0, "sweep supine turned, straight legs"), start(4.0, "sweep supine turned, seated legs"),
-             start(5.0, "sweep, mirrored labels, seated legs", True)]
-    # by the race alone the two leg templates of one heading; distinct, the next heading's best
-    assert [r[0] for r in _kept_starts(raced, 2)] == [1.0, 2.0, 5.0]
-    assert [r[0] for r in _kept_starts(raced, 2, distinct=True)] == [1.0, 3.0, 5.0]
-    # fewer headings than kept starts: the rest in race order
-    assert [r[0] for r in _kept_starts(raced, 3, distinct=True)] == [1.0, 2.0, 3.0, 5.0]

@@ -71,8 +71,7 @@ def test_a_person_seen_without_hips_starts_in_every_posture(anny_model, room):
     assert any(abs(u) < 0.3 for u in ups.values()) and any(u > 0.95 for u in ups.values()), ups
     assert all(abs(u) < 0.3 or u > 0.95 for u in ups.values()), ups
     # as before: one posture only, the sweep's (uncentred, the sweep prefers lying)
-    ctx, frame, cfg = _context(anny_model, room, overrides=["init.orient_needs_hip=false", "init.sweep_centred=false",
-                                                       "init.every_posture=false"])
+    ctx, frame, cfg = _context(anny_model, room, overrides=["init.orient_needs_hip=false", "init.sweep_centred=false"])
     _, info = fit_init.initialise(ctx, frame, anny_model.zero_params(1))
     assert all(abs(_up(q, up)) < 0.3 for _, q, _ in info["candidates"])
 
@@ -102,7 +101,7 @@ def test_a_person_seen_without_hips_is_fitted_from_an_upright_start(anny_model, 
     # from the sweep's lying posture alone, with the first stage's root fixed (as when these
     # starts were added), the body ends upside down or on its side (with the root free, the
     # first stage turns this one upright from the lying start as well)
-    up_before, _ = body_up(["init.orient_needs_hip=false", "init.sweep_centred=false", "init.every_posture=false",
+    up_before, _ = body_up(["init.orient_needs_hip=false", "init.sweep_centred=false",
                             "stages.body.optimise_with_scan=[]"])
     assert up_before < 0.5, up_before
 

@@ -209,10 +209,6 @@ class InitConfig:
     # without a confident hip (init.torso_fixes_orientation) the 2D torso leaves the tilt free:
     # a start keeps its orientation (only its translation is fitted), and every posture starts
     orient_needs_hip: bool = True
-    # every posture's best heading (and its turn) starts with a hip seen as well: the sweep
-    # scores a posture on one forward pass, and a seated person seen from behind may be fitted
-    # best from the sweep's lying start (docs/method.md, section D)
-    every_posture: bool = True
     kabsch: bool = True              # also start from the rigid fit to the torso keypoints lifted onto the depth
     mirror_labels: bool = True       # also race starts fitted to the keypoints with left and right exchanged
     mirror_kabsch: bool = True       # with mirror_labels, the Kabsch start from the mirrored labels too
@@ -236,9 +232,6 @@ class InitConfig:
     kabsch_behind: float = field(default=0.06, metadata=_range(0.0, 0.5))  # joint centre behind the skin, m
     screen_iter: int = field(default=10, metadata=_range(0))  # race the starts this many iterations (0: whole stage)
     keep: int = field(default=2, metadata=_range(1, 16))      # best starts of the race that run the whole schedule
-    # the kept starts come from distinct headings first (leg templates aside): the race tells
-    # two leg templates of one heading apart, but ranks headings poorly after a few iterations
-    keep_distinct: bool = True
     # a kept start stops after the first stage when its choice energy there is over this many
     # times the lowest of the kept starts before it; it finishes after all when no finished body
     # is plausible (0: every kept start finishes)

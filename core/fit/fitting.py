@@ -280,7 +280,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
                                       screen, freeze)
             raced.append((loss, label, q, mirrored, rep, energy, fl))
         raced.sort(key=lambda t: t[0])
-        kept = _kept_starts(raced, icfg.keep, icfg.keep_distinct)
+        kept = _kept_starts(raced, icfg.keep)
     else:
         label, q, mirrored = starts[0]
         kept = [(float("inf"), label, {k: v.detach().clone() for k, v in q.items()}, mirrored, None, None, [])]
@@ -516,32 +516,14 @@ def _race(ctx, model, cfg: MethodConfig, stage, params, mirrored: bool, zones, w
     return (loss if np.isfinite(loss) else float("inf")), rep, energy
 
 
-def _heading_of(label: str) -> str:
-    """A start's label less its leg template ("sweep turned, seated legs" -> "sweep turned")."""
-    head, _, last = label.rpartition(", ")
-    return head if head and last.endswith(" legs") else label
-
-
-def _distinct_first(raced: list, keep: int) -> list:
-    """``keep`` of ``raced`` (sorted by loss, the label at index 1): the lowest of each heading
-    (``_heading_of``) first, in race order, then the others in race order."""
-    firsts, rest, seen = [], [], set()
-    for r in raced:
-        h = _heading_of(r[1])
-        (rest if h in seen else firsts).append(r)
-        seen.add(h)
-    return sorted(firsts[:keep] + rest[:max(0, keep - len(firsts))], key=lambda r: r[0])
-
-
-def _kept_starts(raced: list, keep: int, distinct: bool = False) -> list:
+def _kept_starts(raced: list, keep: int) -> list:
     """The starts that run the whole schedule: the ``keep`` lowest of the race (``raced``: tuples
     sorted by loss, the labels' ``mirrored`` at index 3) fitted to the labels as detected, and
     the lowest fitted to them mirrored in a place of its own. A few iterations of the first
     stage tell a body from its mirrored twin poorly (on the tuning sets a mirrored start of a
     front view often raced best, and in a shared place it pushed out the detected start that
     would have won), so the whole energy decides between the labellings."""
-    detected = [r for r in raced if not r[3]]
-    detected = _distinct_first(detected, keep) if distinct else detected[:keep]
+    detected = [r for r in raced if not r[3]][:keep]
     mirrored = [r for r in raced if r[3]]
     return detected + mirrored[:1] if detected else mirrored[:keep]
 

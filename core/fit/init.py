@@ -276,11 +276,9 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
         # cannot tell a body from its mirror turned about the vertical; the first stage decides)
         if close or icfg.always_flip:
             headings.append((turn_about(R_start, up, np.pi), yaw + 180.0, target, "sweep turned" + tag, mirrored))
-        # a torso without hips fits a body lying on its back as well as an upright one, and the
-        # sweep, one forward pass per entry, ranks postures roughly: the best heading of every
-        # other posture starts too (always without a hip, with one when ``init.every_posture``),
-        # and the race decides (with the depth, given a scan)
-        if (not fit_rotation or icfg.every_posture) and sweep_best is not None:
+        # a torso without hips fits a body lying on its back as well as an upright one: the best
+        # heading of every other posture starts too, and the race decides (with the depth, given a scan)
+        if not fit_rotation and sweep_best is not None:
             for posture, (R_p, yaw_p) in per_posture.items():
                 if posture == sweep_best["posture"]:
                     continue
