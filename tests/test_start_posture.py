@@ -66,8 +66,8 @@ def test_a_person_seen_without_hips_starts_in_every_posture(anny_model, room):
     up = cfg.init.world_up
     _, info = fit_init.initialise(ctx, frame, anny_model.zero_params(1))
     ups = {label: _up(q, up) for label, q, _ in info["candidates"]}
-    # both postures start, the upright one kept
-    # upright (the orientation is not fitted to two shoulders)
+    # both postures start, the upright one kept upright (the orientation is not fitted to two
+    # shoulders)
     assert any(abs(u) < 0.3 for u in ups.values()) and any(u > 0.95 for u in ups.values()), ups
     assert all(abs(u) < 0.3 or u > 0.95 for u in ups.values()), ups
     # as before: one posture only, the sweep's (uncentred, the sweep prefers lying)
