@@ -114,9 +114,10 @@ def _init_params(model, R: np.ndarray, target: np.ndarray, base: dict) -> dict:
     return p
 
 
-def _torso_loss(ctx, p, target, icfg, joints=TORSO):
+def _torso_loss(ctx, p, target, icfg, joints=TORSO, centred: bool = False):
     """loss_fn() of the init stage: 2D ``joints`` (default shoulders + hips) and the depth prior,
-    for params ``p``."""
+    for params ``p``; ``centred``: for the body moved by ``_torso_shift`` (as the sweep scores
+    its entries), from the same forward pass."""
     model, cam = ctx.model, ctx.camera
     w = icfg.weights
     kpw = torch.zeros(25)
@@ -126,8 +127,12 @@ def _torso_loss(ctx, p, target, icfg, joints=TORSO):
 
     def loss_fn():
         out = model(**p)
-        kp = T.keypoints_2d(cam.project(out.body25[0]), ctx.keypoints, kpw, sigma) * (25.0 / len(joints))
-        return w.keypoints * kp + w.depth_prior * T.depth_prior(out.joints[0, 0], tgt, cam)
+        body25, root = out.body25[0], out.joints[0, 0]
+        if centred:
+            shift = _torso_shift(ctx, body25.detach())
+            body25, root = body25 + shift, root + shift
+        kp = T.keypoints_2d(cam.project(body25), ctx.keypoints, kpw, sigma) * (25.0 / len(joints))
+        return w.keypoints * kp + w.depth_prior * T.depth_prior(root, tgt, cam)
 
     return loss_fn
 
@@ -338,36 +343,41 @@ def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base:
         for y in (np.arange(0.0, 360.0, step) if step > 0 else [0.0]):
             Ry = turn_about(Rp, up, np.deg2rad(y))
             q = _init_params(ctx.model, Ry, target, base)
-            if icfg.sweep_centred:
-                _centre_on_torso(ctx, q)
             with torch.no_grad():
-                sweep.append((float(_torso_loss(ctx, q, target, icfg, TORSO + FACE)()), float(y), Ry))
+                loss = _torso_loss(ctx, q, target, icfg, TORSO + FACE, centred=icfg.sweep_centred)()
+            sweep.append((float(loss), float(y), Ry))
         bests[posture] = min(sweep, key=lambda t: t[0])
     posture = min(bests, key=lambda k: bests[k][0])   # the first posture on a tie, as a single sweep
     loss, yaw, R = bests[posture]
     return R, yaw, {"posture": posture, "yaw_deg": yaw, "loss": loss}, {k: (b[2], b[1]) for k, b in bests.items()}
 
 
-def _centre_on_torso(ctx, p: dict) -> None:
-    """Move ``p``'s translation (in place) across the camera's view, at the body's depth, so that
-    its projected torso joints centre on the detected ones (``ctx.keypoints``, confident torso
-    joints only). Without it a sweep entry keeps its root on the depth target, and a posture is
-    scored on where the target puts its torso rather than on its shape: with only the upper body
-    seen (the scan mean near the chest), an upright body's shoulders land high above their
-    keypoints and a body lying towards the camera wins the sweep."""
+def _torso_shift(ctx, body25_world: torch.Tensor) -> torch.Tensor:
+    """(3,) float32 world shift, metres, across the camera's view at the body's depth, that
+    centres the projected torso joints of ``body25_world`` ((25, 3) world frame) on the detected
+    ones (``ctx.keypoints``, confident torso joints only); zeros when none is confident.
+    Without it a sweep entry keeps its root on the depth target, and a posture is scored on
+    where the target puts its torso rather than on its shape: with only the upper body seen (the
+    scan mean near the chest), an upright body's shoulders land high above their keypoints and
+    a body lying towards the camera wins the sweep."""
     kp = ctx.keypoints.numpy()
     ok = [j for j in TORSO if kp[j, 2] > 0]
     if not ok:
-        return
+        return torch.zeros(3)
     cam = ctx.camera
-    with torch.no_grad():
-        joints_cam = cam.to_cam_np(ctx.model(**p).body25[0, ok].numpy())
+    joints_cam = cam.to_cam_np(body25_world[ok].numpy())
     uv, z = cam.project_cam_np(joints_cam)
     depth = float(np.mean(z))
     if depth <= 0.1:
-        return
+        return torch.zeros(3)
     du, dv = kp[ok, :2].mean(0) - uv.mean(0)
     centre = joints_cam.mean(0)
     moved = centre + np.array([du / cam.fx * depth, dv / cam.fy * depth, 0.0])
     shift = cam.to_world_np(moved[None])[0] - cam.to_world_np(centre[None])[0]
-    p["transl"] += torch.as_tensor(shift, dtype=torch.float32)[None]
+    return torch.as_tensor(shift, dtype=torch.float32)
+
+
+def _centre_on_torso(ctx, p: dict) -> None:
+    """Move ``p``'s translation (in place) by ``_torso_shift`` of its body."""
+    with torch.no_grad():
+        p["transl"] += _torso_shift(ctx, ctx.model(**p).body25[0])[None]
