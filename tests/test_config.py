@@ -65,6 +65,7 @@ def test_overrides_address_stages_by_name():
     ("terms.nearest=fastest", ["terms.nearest", "not one of"]),
     ("warm_start.stages=[\"nosuch\"]", ["warm_start.stages", "no stage"]),
     ("init.postures=[\"upright\", \"handstand\"]", ["init.postures", "not one of"]),
+    ("init.sweep_scale_range=[1.2, 1.3]", ["init.sweep_scale_range", "0 < lo <= 1 <= hi"]),
 ])
 def test_bad_overrides_fail_with_one_line_naming_the_key(override, words):
     with pytest.raises(ParameterError) as e:

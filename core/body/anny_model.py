@@ -193,6 +193,7 @@ class AnnyBody(BodyModel):
         self.body_joint_names = [n for n, _ in ANNY_BODY_JOINTS]
         self.joint_names = labels
         self.num_betas = len(PHENOTYPES)
+        self.phenotype_names = list(PHENOTYPES)   # what each beta is (betas = phenotype - 0.5)
         self.register_buffer("_bone_index", torch.tensor([labels.index(b) for _, b in ANNY_BODY_JOINTS]), persistent=False)
         self.register_buffer("_to_canon", ANNY_TO_CANONICAL.clone(), persistent=False)
         self.register_buffer("faces", self.anny.faces.long().clone(), persistent=False)

@@ -28,7 +28,8 @@ METHODS = ("smplify-d", "prox-d", "fz-tsv", "fz-tsv-no-fz", "fz-tsv-no-tsv", "fz
            "fz-tsv-whole-energy", "fz-tsv-fixed-root", "fz-tsv-no-fov", "fz-tsv-no-mirror-kabsch",
            "fz-tsv-no-sdf", "fz-tsv-no-limb-labels", "fz-tsv-no-cold-limb-labels",
            "fz-tsv-no-previous-person", "fz-tsv-scene-hides-sunk", "fz-tsv-no-limb-refit",
-           "fz-tsv-rest-prior", "fz-tsv-no-prune", "fz-tsv-uncentred-sweep")
+           "fz-tsv-rest-prior", "fz-tsv-no-prune", "fz-tsv-uncentred-sweep",
+           "fz-tsv-unsized-sweep")
 # The three methods users compare, the paper's first (Compare Methods, the figure, the demo).
 COMPARED = ("fz-tsv", "prox-d", "smplify-d")
 # Older names, kept for scripts: "ours" was the paper's method before it had a descriptive id.

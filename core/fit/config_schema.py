@@ -197,11 +197,20 @@ class InitConfig:
     max_iter: int = field(default=20, metadata=_range(1))
     flip_threshold_px: float = field(default=25.0, metadata=_range(0.0))  # shoulders closer: also turned 180 deg
     yaw_sweep_deg: float = field(default=30.0, metadata=_range(0.0, 360.0))  # headings tried (0: facing only)
-    postures: list[str] = field(default_factory=lambda: ["upright", "supine"],
-                                metadata=_range(choices=("upright", "supine", "prone")))
+    postures: list[str] = field(default_factory=lambda: ["upright", "supine", "left_side", "right_side"],
+                                metadata=_range(choices=("upright", "supine", "prone", "left_side", "right_side")))
     # each sweep entry is moved across the view so its 2D torso centres on the detected one
     # before it is scored: the sweep compares postures and headings, not placements
     sweep_centred: bool = True
+    # ... and, in a frame with a scan, scaled about its torso to the detected torso's 2D size,
+    # by a factor in sweep_scale_range (a child is about 0.55 of the mean body, a tall adult
+    # 1.3): the sweep compares postures, not sizes
+    sweep_scaled: bool = True
+    sweep_scale_range: list[float] = field(default_factory=lambda: [0.55, 1.3])
+    # the sweep's best heading also starts at the size of its entry (younger or taller than the
+    # mean body) when that entry's scale differs from 1 by sized_start_min or more
+    sized_start: bool = True
+    sized_start_min: float = field(default=0.1, metadata=_range(0.0, 1.0))
     always_flip: bool = True         # also fit the start turned 180 deg; the first stage picks
     world_up: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
     legs: list[str] = field(default_factory=lambda: ["straight", "seated"],
@@ -431,6 +440,10 @@ def validate(cfg: MethodConfig, where: str = "") -> MethodConfig:
     if unknown:
         raise ParameterError(f"{w}config key 'init.choose_without': unknown term '{unknown[0]}' "
                              f"(known: {', '.join(TERMS)})")
+    r = cfg.init.sweep_scale_range
+    if len(r) != 2 or not 0.0 < r[0] <= 1.0 <= r[1]:
+        raise ParameterError(f"{w}config key 'init.sweep_scale_range': {r!r} must be [lo, hi] with "
+                             "0 < lo <= 1 <= hi")
     if 0.0 < cfg.init.prune_ratio < 1.0:
         raise ParameterError(f"{w}config key 'init.prune_ratio': {cfg.init.prune_ratio!r} must be 0 (off) or at "
                              "least 1 (a ratio to the lowest choice energy)")

@@ -603,7 +603,7 @@ def _recover(ctx, frame, model, cfg: MethodConfig, base, params, init, zones, fl
     warm_loss = _choice(stages_run)
     held = tuple(n for n in cfg.warm_start.freeze if n in previous)
     base_held = {**base, **{n: previous[n].clone() for n in held}}
-    cold, info = fit_init.initialise(ctx, frame, base_held)
+    cold, info = fit_init.initialise(ctx, frame, base_held, shape_free="betas" not in held)
     candidates = info.pop("candidates", [])
     cold_runs: list = []
     cold_diag: dict = {}

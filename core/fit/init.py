@@ -56,18 +56,27 @@ def turn_about(R: np.ndarray, up_world, angle: float = np.pi) -> np.ndarray:
 def posture_rotation(R_upright: np.ndarray, up_world, posture: str) -> np.ndarray:
     """The upright, camera-facing start ``R_upright`` turned into a posture: 'upright' (as is),
     'supine' (lying on the back: body up horizontal, away from the camera, face to the ceiling),
-    'prone' (lying face down)."""
+    'prone' (lying face down), 'left_side' / 'right_side' (lying on that side: the supine body
+    rolled a quarter turn about its length; the heading sweep turns it about the vertical)."""
     if posture == "upright":
         return R_upright
     from scipy.spatial.transform import Rotation
 
     left = R_upright[:, 0]
-    angle = {"supine": -np.pi / 2, "prone": np.pi / 2}.get(posture)
+    angle = {"supine": -np.pi / 2, "prone": np.pi / 2, "left_side": -np.pi / 2, "right_side": -np.pi / 2}.get(posture)
     if angle is None:
         from ..errors import ParameterError
 
-        raise ParameterError(f"init.postures: unknown posture '{posture}' (upright, supine, prone)")
-    return Rotation.from_rotvec(left * angle).as_matrix() @ R_upright
+        raise ParameterError(f"init.postures: unknown posture '{posture}' (upright, supine, prone, left_side, "
+                             "right_side)")
+    R = Rotation.from_rotvec(left * angle).as_matrix() @ R_upright
+    if posture in ("left_side", "right_side"):
+        # roll about the body's own length (its up axis, now horizontal): the left side down is a
+        # roll that lowers the left axis
+        length = R[:, 1]
+        roll = np.pi / 2 if posture == "left_side" else -np.pi / 2
+        R = Rotation.from_rotvec(length * roll).as_matrix() @ R
+    return R
 
 
 def depth_target(ctx, frame, kind: str) -> np.ndarray:
@@ -117,7 +126,8 @@ def _init_params(model, R: np.ndarray, target: np.ndarray, base: dict) -> dict:
 def _torso_loss(ctx, p, target, icfg, joints=TORSO, centred: bool = False):
     """loss_fn() of the init stage: 2D ``joints`` (default shoulders + hips) and the depth prior,
     for params ``p``; ``centred``: for the body moved by ``_torso_shift`` (as the sweep scores
-    its entries), from the same forward pass."""
+    its entries), from the same forward pass, and with ``init.sweep_scaled`` first scaled to the
+    detected torso's size (``_scaled_to_torso``)."""
     model, cam = ctx.model, ctx.camera
     w = icfg.weights
     kpw = torch.zeros(25)
@@ -129,6 +139,7 @@ def _torso_loss(ctx, p, target, icfg, joints=TORSO, centred: bool = False):
         out = model(**p)
         body25, root = out.body25[0], out.joints[0, 0]
         if centred:
+            body25, root = _scaled_to_torso(ctx, body25, root, joints, _sweep_scale_range(ctx, icfg))
             shift = _torso_shift(ctx, body25.detach())
             body25, root = body25 + shift, root + shift
         kp = T.keypoints_2d(cam.project(body25), ctx.keypoints, kpw, sigma) * (25.0 / len(joints))
@@ -227,7 +238,7 @@ def kabsch_start(ctx, base: dict, icfg) -> tuple[np.ndarray, np.ndarray] | None:
     return R, root
 
 
-def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
+def initialise(ctx, frame, base: dict, shape_free: bool = True) -> tuple[dict, dict]:
     """Initial parameters (dict of (1, n) tensors) and an info dict (target, starts, reports).
 
     info['candidates']: the fitted starts [(label, params, mirrored)], best torso + face loss
@@ -235,7 +246,10 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     flip test, from that heading turned 180 degrees, from the rigid fit to the lifted torso
     keypoints (``init.kabsch``) and, with ``init.mirror_labels`` and a scan, from the best
     heading of the sweep with the labels mirrored (``mirrored``: the start's keypoints are the detected ones
-    with left and right exchanged). The fit races them on its first stage (``fitting.py``)."""
+    with left and right exchanged). The fit races them on its first stage (``fitting.py``).
+    With ``init.sized_start`` and ``shape_free`` (the caller does not hold the shape), when the
+    scale of the sweep's best entry differs from 1 by ``init.sized_start_min`` or more, that
+    heading also starts with the body of that size (``sized_betas``), and the race decides."""
     icfg, ocfg = ctx.cfg.init, ctx.cfg.optim
     up = np.asarray(icfg.world_up, np.float64)
     target = depth_target(ctx, frame, icfg.depth_target)
@@ -259,13 +273,19 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     label_sets = [held, not held] if mirror else [held]
     # a torso without a hip leaves the tilt free: the starts' orientations are not fitted to it
     fit_rotation = not icfg.orient_needs_hip or torso_fixes_orientation(ctx.keypoints)
-    headings = []
+    headings: list[tuple] = []   # (R, yaw, root target, label, mirrored[, its own base: a shape of its own])
     for mirrored in label_sets:
         with labels(ctx, mirrored):
             R_start, yaw, sweep_best, per_posture = _best_heading(ctx, R0, up, target, base, icfg)
         tag = ", mirrored labels" if mirrored else ""
         if mirrored == held and sweep_best is not None:
             info["sweep_best"] = sweep_best
+            scale = float(sweep_best.get("scale", 1.0))
+            betas = sized_betas(ctx.model, scale) if abs(scale - 1.0) >= icfg.sized_start_min else None
+            if icfg.sized_start and shape_free and betas is not None and bool(betas.abs().max() > 0):
+                sized = {**base, "betas": betas.to(base["betas"].dtype)}
+                headings.append((R_start, yaw, target, "sweep sized" + tag, mirrored, sized))
+                info["start_scale"] = scale
         headings.append((R_start, yaw, target, "sweep" + tag, mirrored))
         if mirrored != held:
             # the rigid fit to the lifted torso as mirrored: in 2D it repeats the held labels' Kabsch
@@ -298,9 +318,8 @@ def initialise(ctx, frame, base: dict) -> tuple[dict, dict]:
     tried, fitted = [], []
     seconds, evals = 0.0, 0
     for legs in icfg.legs:
-        base_l = with_legs(ctx.model, base, legs)
-        for Rs, y, tgt, how, mirrored in headings:
-            q = _init_params(ctx.model, Rs, tgt, base_l)
+        for Rs, y, tgt, how, mirrored, *own in headings:
+            q = _init_params(ctx.model, Rs, tgt, with_legs(ctx.model, own[0] if own else base, legs))
             with labels(ctx, mirrored):
                 q, _, rep_q = _fit_orient(ctx, q, tgt, icfg, ocfg, fit_rotation)
                 with torch.no_grad():  # choose on torso + face: the face tells a side view's facing
@@ -349,7 +368,13 @@ def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base:
         bests[posture] = min(sweep, key=lambda t: t[0])
     posture = min(bests, key=lambda k: bests[k][0])   # the first posture on a tie, as a single sweep
     loss, yaw, R = bests[posture]
-    return R, yaw, {"posture": posture, "yaw_deg": yaw, "loss": loss}, {k: (b[2], b[1]) for k, b in bests.items()}
+    best = {"posture": posture, "yaw_deg": yaw, "loss": loss, "scale": 1.0}
+    scale_range = _sweep_scale_range(ctx, icfg)
+    if icfg.sweep_centred and scale_range is not None:
+        with torch.no_grad():
+            out = ctx.model(**_init_params(ctx.model, R, target, base))
+            best["scale"] = _torso_scale(ctx, out.body25[0], TORSO + FACE, scale_range)
+    return R, yaw, best, {k: (b[2], b[1]) for k, b in bests.items()}
 
 
 def _torso_shift(ctx, body25_world: torch.Tensor) -> torch.Tensor:
@@ -375,6 +400,76 @@ def _torso_shift(ctx, body25_world: torch.Tensor) -> torch.Tensor:
     moved = centre + np.array([du / cam.fx * depth, dv / cam.fy * depth, 0.0])
     shift = cam.to_world_np(moved[None])[0] - cam.to_world_np(centre[None])[0]
     return torch.as_tensor(shift, dtype=torch.float32)
+
+
+def _sweep_scale_range(ctx, icfg) -> tuple | None:
+    """``init.sweep_scale_range`` where the sweep scales its entries (``init.sweep_scaled``, and
+    a scan: without one the depth target comes from the 2D shoulder width of a mean-sized body,
+    so an entry's 2D size says nothing about the person's), else None."""
+    if not icfg.sweep_scaled or ctx.scan_index is None:
+        return None
+    return tuple(icfg.sweep_scale_range)
+
+
+def _torso_scale(ctx, body25_world: torch.Tensor, joints, scale_range) -> float:
+    """The factor that gives the projected confident ``joints`` of ``body25_world`` ((25, 3)
+    world frame) the detected ones' spread (root mean square about their mean, pixels), clipped
+    to ``scale_range`` ((lo, hi)); 1 with fewer than two confident joints."""
+    kp = ctx.keypoints.numpy()
+    ok = [j for j in joints if kp[j, 2] > 0]
+    if len(ok) < 2:
+        return 1.0
+    with torch.no_grad():
+        uv = ctx.camera.project(body25_world[ok]).numpy()
+    projected = float(np.sqrt(((uv - uv.mean(0)) ** 2).sum(1).mean()))
+    if projected < 1e-6:
+        return 1.0
+    detected = float(np.sqrt(((kp[ok, :2] - kp[ok, :2].mean(0)) ** 2).sum(1).mean()))
+    return float(np.clip(detected / projected, *scale_range))
+
+
+def _scaled_to_torso(ctx, body25_world: torch.Tensor, root: torch.Tensor, joints, scale_range) -> tuple:
+    """(body25 (25, 3), root (3,)) world frame: ``body25_world`` and ``root`` scaled about the
+    mean of the confident ``joints`` by ``_torso_scale`` (``scale_range`` None: unscaled). A sweep
+    entry is a mean-sized body at the depth target; a child, or an adult where the target is off,
+    is smaller or larger in the image, and unscaled the sweep would compare sizes instead of
+    postures: a lying child seen from the side scored best lying on its back, and on its side
+    once scaled."""
+    if scale_range is None:
+        return body25_world, root
+    s = _torso_scale(ctx, body25_world, joints, scale_range)
+    if s == 1.0:
+        return body25_world, root
+    kp = ctx.keypoints.numpy()
+    ok = [j for j in joints if kp[j, 2] > 0]
+    m = body25_world[ok].detach().mean(0)
+    return m + s * (body25_world - m), m + s * (root - m)
+
+
+def sized_betas(model, scale: float) -> torch.Tensor:
+    """(1, n) betas of a body ``scale`` times the mean body's rest height (``rest_height``):
+    younger (Anny's age phenotype) below 1, taller (its height phenotype) above, found by
+    bisection within the shape bound; zeros for a model without those phenotypes."""
+    from .plausibility import rest_height
+
+    names = list(getattr(model, "phenotype_names", []))
+    betas = torch.zeros(1, model.num_betas)
+    which = "age" if scale < 1.0 else "height"
+    if which not in names or scale == 1.0:
+        return betas
+    i = names.index(which)
+    bound = 0.9 * float(getattr(model, "shape_bound", 0.5))
+    goal = scale * rest_height(model, betas)
+    lo, hi = (-bound, 0.0) if scale < 1.0 else (0.0, bound)
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        betas[0, i] = mid
+        if rest_height(model, betas) < goal:   # the rest height grows with both phenotypes here
+            lo = mid
+        else:
+            hi = mid
+    betas[0, i] = 0.5 * (lo + hi)
+    return betas
 
 
 def _centre_on_torso(ctx, p: dict) -> None:
