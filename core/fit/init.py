@@ -281,11 +281,13 @@ def initialise(ctx, frame, base: dict, shape_free: bool = True) -> tuple[dict, d
         if mirrored == held and sweep_best is not None:
             info["sweep_best"] = sweep_best
             scale = float(sweep_best.get("scale", 1.0))
-            betas = sized_betas(ctx.model, scale) if abs(scale - 1.0) >= icfg.sized_start_min else None
-            if icfg.sized_start and shape_free and betas is not None and bool(betas.abs().max() > 0):
-                sized = {**base, "betas": betas.to(base["betas"].dtype)}
-                headings.append((R_start, yaw, target, "sweep sized" + tag, mirrored, sized))
-                info["start_scale"] = scale
+            # sized_betas costs a dozen forward passes: only where a sized start may be added
+            if icfg.sized_start and shape_free and abs(scale - 1.0) >= icfg.sized_start_min:
+                betas = sized_betas(ctx.model, scale)
+                if bool(betas.abs().max() > 0):
+                    sized = {**base, "betas": betas.to(base["betas"].dtype)}
+                    headings.append((R_start, yaw, target, "sweep sized" + tag, mirrored, sized))
+                    info["start_scale"] = scale
         headings.append((R_start, yaw, target, "sweep" + tag, mirrored))
         if mirrored != held:
             # the rigid fit to the lifted torso as mirrored: in 2D it repeats the held labels' Kabsch
@@ -373,7 +375,7 @@ def _best_heading(ctx, R0: np.ndarray, up: np.ndarray, target: np.ndarray, base:
     if icfg.sweep_centred and scale_range is not None:
         with torch.no_grad():
             out = ctx.model(**_init_params(ctx.model, R, target, base))
-            best["scale"] = _torso_scale(ctx, out.body25[0], TORSO + FACE, scale_range)
+            best["scale"] = _torso_scale(ctx, out.body25[0], TORSO + FACE, scale_range)[0]
     return R, yaw, best, {k: (b[2], b[1]) for k, b in bests.items()}
 
 
@@ -411,21 +413,22 @@ def _sweep_scale_range(ctx, icfg) -> tuple | None:
     return tuple(icfg.sweep_scale_range)
 
 
-def _torso_scale(ctx, body25_world: torch.Tensor, joints, scale_range) -> float:
-    """The factor that gives the projected confident ``joints`` of ``body25_world`` ((25, 3)
-    world frame) the detected ones' spread (root mean square about their mean, pixels), clipped
-    to ``scale_range`` ((lo, hi)); 1 with fewer than two confident joints."""
+def _torso_scale(ctx, body25_world: torch.Tensor, joints, scale_range) -> tuple[float, list]:
+    """(factor, confident joints): the factor that gives the projected confident ``joints`` of
+    ``body25_world`` ((25, 3) world frame) the detected ones' spread (root mean square about
+    their mean, pixels), clipped to ``scale_range`` ((lo, hi)); 1 with fewer than two confident
+    joints."""
     kp = ctx.keypoints.numpy()
     ok = [j for j in joints if kp[j, 2] > 0]
     if len(ok) < 2:
-        return 1.0
+        return 1.0, ok
     with torch.no_grad():
         uv = ctx.camera.project(body25_world[ok]).numpy()
     projected = float(np.sqrt(((uv - uv.mean(0)) ** 2).sum(1).mean()))
     if projected < 1e-6:
-        return 1.0
+        return 1.0, ok
     detected = float(np.sqrt(((kp[ok, :2] - kp[ok, :2].mean(0)) ** 2).sum(1).mean()))
-    return float(np.clip(detected / projected, *scale_range))
+    return float(np.clip(detected / projected, *scale_range)), ok
 
 
 def _scaled_to_torso(ctx, body25_world: torch.Tensor, root: torch.Tensor, joints, scale_range) -> tuple:
@@ -437,11 +440,9 @@ def _scaled_to_torso(ctx, body25_world: torch.Tensor, root: torch.Tensor, joints
     once scaled."""
     if scale_range is None:
         return body25_world, root
-    s = _torso_scale(ctx, body25_world, joints, scale_range)
+    s, ok = _torso_scale(ctx, body25_world, joints, scale_range)
     if s == 1.0:
         return body25_world, root
-    kp = ctx.keypoints.numpy()
-    ok = [j for j in joints if kp[j, 2] > 0]
     m = body25_world[ok].detach().mean(0)
     return m + s * (body25_world - m), m + s * (root - m)
 
