@@ -1,7 +1,7 @@
 """Mirrored keypoint labels (``core/fit/keypoint_labels.py``): the table, the warm frame's choice,
 and a back view whose detector exchanged left and right, fitted with and without the mirrored
 starts (known answer: the true heading); one limb pair swapped alone, in a warm frame and in the
-cold frame before it (known answer: the true body)."""
+cold frame before it, and a cold frame fitted to it crossed (known answer: the true body)."""
 import numpy as np
 import pytest
 import torch
@@ -9,6 +9,7 @@ import torch
 from core.body.base import BODY25_MIRROR, BODY25_NAMES
 from core.fit.keypoint_labels import (
     LIMBS,
+    crossed_limbs,
     keypoint_error_px,
     limbs_to_swap,
     mirror_keypoints,
@@ -69,6 +70,39 @@ def test_a_limb_swap_exchanges_that_pair_alone_and_twice_is_none():
     torso = mirror_keypoints(swap_limbs(kp, list(LIMBS)))
     moved = {BODY25_NAMES[i].split("_", 1)[1] for i in torch.nonzero((torso != kp).any(1)).reshape(-1).tolist()}
     assert moved == {"shoulder", "hip", "eye", "ear"}
+
+
+def test_a_body_is_crossed_only_when_both_far_ends_of_a_pair_cross_its_midline(anny_model):
+    """The mean body at rest crosses nothing; with the left and right knees and ankles exchanged
+    (a fit to a detector's leg swap) its legs cross, and so do its arms with the elbows and wrists
+    exchanged; with the ankles alone exchanged (crossed ankles) or the wrists alone (folded arms)
+    nothing does. Turning or moving the body changes none of it."""
+    from scipy.spatial.transform import Rotation
+
+    with torch.no_grad():
+        rest = anny_model(**anny_model.zero_params(1)).body25[0].numpy().astype(np.float64)
+
+    def exchanged(b, parts):
+        b = b.copy()
+        for p in parts:
+            left, right = BODY25_NAMES.index(f"left_{p}"), BODY25_NAMES.index(f"right_{p}")
+            b[[left, right]] = b[[right, left]]
+        return b
+
+    turn = Rotation.from_rotvec([0.3, -2.0, 0.5]).as_matrix()
+    for pose in (lambda b: b, lambda b: b @ turn.T + np.array([1.0, -2.0, 0.5])):
+        assert crossed_limbs(pose(rest), 0.5) == ()
+        assert crossed_limbs(pose(exchanged(rest, ["knee", "ankle"])), 0.5) == ("legs",)
+        assert crossed_limbs(pose(exchanged(rest, ["elbow", "wrist", "knee", "ankle"])), 0.5) == ("arms", "legs")
+        assert crossed_limbs(pose(exchanged(rest, ["ankle", "wrist"])), 0.5) == ()
+    # the ratio is a fraction of the root width: the legs cross just above the wider of the
+    # rest body's knee and ankle spacings, in hip widths, and not just below it
+    def at(name):
+        return rest[BODY25_NAMES.index(name)]
+    spread = max(np.linalg.norm(at(f"left_{p}") - at(f"right_{p}")) for p in ("knee", "ankle"))
+    widths = spread / np.linalg.norm(at("left_hip") - at("right_hip"))
+    assert "legs" not in crossed_limbs(rest, 0.99 * widths)
+    assert "legs" in crossed_limbs(rest, 1.01 * widths)
 
 
 def test_a_warm_frame_doubts_a_limb_pair_only_when_the_previous_body_says_so():
@@ -319,7 +353,8 @@ def test_a_cold_frame_with_the_arms_swapped_alone_is_not_fitted_mirrored(anny_mo
                         orient=tuple(turned))
     frame = dataclasses.replace(frame, keypoints=swap_limbs(torch.as_tensor(frame.keypoints), ["arms"]).numpy())
     res = fit_frame(frame, prep, m, load_config("ours"))
-    tried = res.diagnostics["hypotheses"]["limb_labels"]
+    tried = res.diagnostics["hypotheses"]["limb_labels"][0]
+    assert tried["why"] == "mirrored won"
     assert tried["chosen"] == "arms exchanged" and set(tried["tried"]) == {"arms", "legs"}
     assert "limbs_swapped" in res.flags and "keypoints_mirrored" not in res.flags
     mirrored = fit_frame(frame, prep, m, load_config("ours", ["init.limb_labels=false"]))
@@ -328,3 +363,67 @@ def test_a_cold_frame_with_the_arms_swapped_alone_is_not_fitted_mirrored(anny_mo
     print("V2V mm:", {k: round(v, 1) for k, v in err.items()})
     assert err["exchanged"] < 40.0
     assert err["mirrored"] > err["exchanged"] + 50.0
+
+
+def _legs_crossed(model, result) -> bool:
+    return "legs" in crossed_limbs(result.body25, 0.5)
+
+
+@pytest.mark.slow
+def test_a_cold_frame_fitted_with_its_legs_crossed_gets_them_exchanged(anny_model, room):
+    """A front view with the left knee raised whose detector swapped the legs alone. Fitted to
+    the labels as detected, the body holds its legs crossed over its midline; the crossed pair is
+    refitted exchanged (``init.crossed_limb_ratio``), which wins: the frame is flagged
+    ``limbs_swapped``, its legs no longer cross, and it lands far nearer the truth than the fit
+    with the test off."""
+    import dataclasses
+
+    from core.fit.config import load_config
+    from core.fit.fitting import fit_frame
+    from core.metrics import v2v
+
+    m, prep = anny_model, room[2]
+    frame, gt = _render(m, room, {"left_hip": [-1.2, 0.0, 0.0], "left_knee": [1.2, 0.0, 0.0]})
+    frame = dataclasses.replace(frame, keypoints=swap_limbs(torch.as_tensor(frame.keypoints), ["legs"]).numpy())
+    fast = ["init.max_iter=15", "init.yaw_sweep_deg=90.0", "init.always_flip=false", "init.mirror_labels=false"]
+    res = fit_frame(frame, prep, m, load_config("ours", fast))
+    believing = fit_frame(frame, prep, m, load_config("ours", fast + ["init.crossed_limb_ratio=0"]))
+    err = {"exchanged": v2v(res.vertices, gt["vertices_world"]), "believing": v2v(believing.vertices, gt["vertices_world"])}
+    print("V2V mm:", {k: round(v, 1) for k, v in err.items()})
+    tried = res.diagnostics["hypotheses"]["limb_labels"][-1]
+    assert tried["why"] == "crossed" and tried["chosen"] == "legs exchanged"
+    assert "limbs_swapped" in res.flags and not _legs_crossed(m, res)
+    assert _legs_crossed(m, believing) and "limbs_swapped" not in believing.flags
+    assert err["believing"] > err["exchanged"] + 30.0
+
+
+@pytest.mark.slow
+def test_a_warm_frame_after_a_crossed_fit_uncrosses_its_legs(anny_model, room):
+    """The frame after a cold frame fitted to a leg swap with its legs crossed (the test above
+    off), labelled right again. The previous body doubts the legs; as labelled, the warm schedule
+    alone would keep them crossed and lose to the labels exchanged, handing the swap on. Racing
+    the legs at rest as well (``warm_start.limb_from_rest``), the labels as they are win and the
+    legs uncross; without it the frame is flagged ``limbs_swapped`` and stays crossed."""
+    import dataclasses
+
+    from core.fit.config import load_config
+    from core.fit.fitting import fit_frame
+    from core.metrics import v2v
+
+    m, prep = anny_model, room[2]
+    frame, gt = _render(m, room, {"left_hip": [-1.2, 0.0, 0.0], "left_knee": [1.2, 0.0, 0.0]})
+    swapped = dataclasses.replace(frame, keypoints=swap_limbs(torch.as_tensor(frame.keypoints), ["legs"]).numpy())
+    fast = ["init.max_iter=15", "init.yaw_sweep_deg=90.0", "init.always_flip=false", "init.mirror_labels=false",
+            "init.crossed_limb_ratio=0", "recovery.use=false"]
+    first = fit_frame(swapped, prep, m, load_config("ours", fast))
+    assert _legs_crossed(m, first)
+    right_again = dataclasses.replace(frame, index=frame.index + 1)
+    nxt = fit_frame(right_again, prep, m, load_config("ours", fast), init=first.torch_params())
+    stuck = fit_frame(right_again, prep, m, load_config("ours", fast + ["warm_start.limb_from_rest=false"]),
+                      init=first.torch_params())
+    err = {"next": v2v(nxt.vertices, gt["vertices_world"]), "stuck": v2v(stuck.vertices, gt["vertices_world"])}
+    print("V2V mm:", {k: round(v, 1) for k, v in err.items()}, nxt.diagnostics["limb_labels"])
+    assert nxt.diagnostics["limb_labels"]["chosen"] == "as labelled"
+    assert "limbs_swapped" not in nxt.flags and not _legs_crossed(m, nxt)
+    assert "limbs_swapped" in stuck.flags and _legs_crossed(m, stuck)
+    assert err["stuck"] > err["next"] + 30.0

@@ -29,7 +29,7 @@ METHODS = ("smplify-d", "prox-d", "fz-tsv", "fz-tsv-no-fz", "fz-tsv-no-tsv", "fz
            "fz-tsv-no-sdf", "fz-tsv-no-limb-labels", "fz-tsv-no-cold-limb-labels",
            "fz-tsv-no-previous-person", "fz-tsv-scene-hides-sunk", "fz-tsv-no-limb-refit",
            "fz-tsv-rest-prior", "fz-tsv-no-prune", "fz-tsv-uncentred-sweep",
-           "fz-tsv-unsized-sweep")
+           "fz-tsv-unsized-sweep", "fz-tsv-no-crossed-limbs", "fz-tsv-no-limb-rest")
 # The three methods users compare, the paper's first (Compare Methods, the figure, the demo).
 COMPARED = ("fz-tsv", "prox-d", "smplify-d")
 # Older names, kept for scripts: "ours" was the paper's method before it had a descriptive id.

@@ -227,6 +227,10 @@ class InitConfig:
     # when the mirrored labels win a cold frame, the best body fitted to the labels as detected is
     # refitted (warm schedule) with one limb pair exchanged, each pair in turn; weighed like mirrored
     limb_labels: bool = True
+    # ... and so is a cold frame's chosen body whose arms or legs cross over its midline (both far
+    # ends less than this fraction of the shoulder / hip width on their own side: a detector's
+    # swapped pair followed; keypoint_labels.crossed_limbs), for the crossed pairs (0: never)
+    crossed_limb_ratio: float = field(default=0.5, metadata=_range(0.0, 1.0))
     # a cold frame's chosen body whose arm or leg misses its confident (init.kabsch_min_conf) elbow
     # / wrist or knee / ankle keypoint by more than this many pixels has that limb refitted from
     # rest and a few other starts (warm schedule); it wins if its choice energy is lower (0: never)
@@ -278,6 +282,10 @@ class WarmStartConfig:
     # and a limb pair of its keypoints (the arms, the legs) is exchanged on its own when the
     # previous body matches that pair exchanged with less than this fraction of the error (0: never)
     limb_ratio: float = field(default=0.6, metadata=_range(0.0, 1.0))
+    # the labels as they are also run the warm schedule from the doubted pair's joints at rest
+    # (and seated legs; arms forward, back): after a frame fitted to a swap, the previous body
+    # holds the pair crossed over the body, and a warm schedule from it does not uncross it
+    limb_from_rest: bool = True
     # when the mask cannot tell the frame's people apart (flag ambiguous_person), fit the one the
     # previous body agrees with (false: the reader's pick, the most confident)
     previous_person: bool = True

@@ -18,7 +18,8 @@ into it, ``plausibility.check_support``; a human-range body, so not ``implausibl
 person, ``keypoint_labels.py``), ``limbs_swapped`` (the fit exchanged the labels of one limb
 pair, the arms or the legs: in a warm frame the previous fit's body agreed with them exchanged,
 and so did the frame's own energy, ``diagnostics['limb_labels']``; in a cold frame they beat the
-mirrored labels, ``diagnostics['hypotheses']['limb_labels']``), ``other_person`` (the mask could not tell
+mirrored labels, or the chosen body held that pair crossed over its midline,
+``diagnostics['hypotheses']['limb_labels']``), ``other_person`` (the mask could not tell
 the frame's people apart, and a warm-started fit took the one its previous body agrees with
 rather than the most confident), ``failed`` (nothing to fit: no keypoints and no scan; the
 result holds the initial body and must not be trusted).
@@ -42,6 +43,7 @@ from .config_schema import MethodConfig, StageConfig
 from .energy import Energy, make_context
 from .keypoint_labels import (
     LIMBS,
+    crossed_limbs,
     keypoint_error_px,
     labels,
     limbs_to_swap,
@@ -237,8 +239,8 @@ class _Finished(NamedTuple):
     out_of_range: list      # why it is outside the human range (``check_body``; empty: it is not)
     unsupported: list       # why it does not rest on the scene (``check_support``; empty: it does)
     limbs: tuple = ()       # limb pairs (``keypoint_labels.LIMBS``) exchanged on top (``ctx.limb_swaps``)
-    exchanged: bool = False  # ``limbs`` were exchanged by the cold frame's test (``_exchange_limbs``)
-    from_rest: bool = False  # ... and refitted with their joints at rest first (``_limb_at_rest``)
+    exchanged: bool = False  # ``limbs`` were exchanged after the mirrored labels won: weighed like them
+    from_rest: bool = False  # ``limbs`` were refitted from a start other than the body as it was (``_pair_starts``)
 
     @property
     def plausible(self) -> bool:
@@ -331,15 +333,23 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     pool = plausible if plausible else finals
     # detected labels are the rule, mirrored ones the exception: their energy is weighed up
     best = min(pool, key=lambda f: f.weighed(icfg.mirror_energy_ratio))
-    limb_diag, limb_refits = None, {}
-    if best.mirrored and not warm and icfg.limb_labels and ctx.keypoints_detected is not None:
-        start_label, exchanged = _exchange_limbs(ctx, model, cfg, plausible, zones, timings, freeze)
-        if exchanged:
-            finals += exchanged
-            best = min([best] + [f for f in exchanged if f.plausible], key=lambda f: f.weighed(icfg.mirror_energy_ratio))
-            limb_diag = {"start": start_label, "from_rest": [f.limbs[0] for f in exchanged if f.from_rest],
-                         "tried": {f.limbs[0]: f.choice for f in exchanged},
-                         "chosen": "mirrored" if best.mirrored else f"{best.limbs[0]} exchanged"}
+    limb_diag: list = []
+    limb_refits: dict = {}
+    if not warm and icfg.limb_labels and ctx.keypoints_detected is not None:
+        # a pair the detector swapped alone (keypoint_labels.py). When the mirrored labels won,
+        # every pair is tried exchanged on the best body with the labels as detected, weighed like
+        # the mirrored body (detectors are mostly right); then, when the chosen body holds a pair
+        # crossed over its midline, that pair is tried exchanged on it, weighed as its labels are
+        # (a body crossed so is less likely than a detector's swap)
+        if best.mirrored:
+            detected = [f for f in plausible if not f.mirrored]
+            if detected:
+                best = _try_exchanged(ctx, model, cfg, best, min(detected, key=lambda f: f.choice), tuple(LIMBS),
+                                      True, "mirrored won", finals, limb_diag, zones, timings, freeze)
+        crossed = _crossed_pairs(model, best.params, icfg.crossed_limb_ratio) if not best.limbs else ()
+        if crossed:
+            best = _try_exchanged(ctx, model, cfg, best, best, crossed, False, "crossed", finals, limb_diag,
+                                  zones, timings, freeze)
     if not warm and icfg.refit_limb_px > 0 and ctx.keypoints is not None:
         refitted, limb_refits = _refit_stray_limbs(ctx, model, cfg, best, zones, timings, freeze)
         if refitted is not best:
@@ -364,7 +374,7 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
         "chosen": label}
     if pruned:
         diagnostics["hypotheses"]["pruned"] = pruned
-    if limb_diag is not None:
+    if limb_diag:
         diagnostics["hypotheses"]["limb_labels"] = limb_diag
     if limb_refits:
         diagnostics["hypotheses"]["limb_refits"] = limb_refits
@@ -373,44 +383,94 @@ def _fit_hypotheses(ctx, model, cfg: MethodConfig, stage_list, params, candidate
     return chosen
 
 
-def _exchange_limbs(ctx, model, cfg: MethodConfig, plausible: list, zones, timings, freeze: tuple) -> tuple[str, list]:
-    """A cold frame whose mirrored labels won (``init.limb_labels``): a detector that swapped one
-    limb pair alone leaves the labels as detected and mirrored each one pair wrong, and the
-    mirrored ones can win by turning the whole body around. So the best plausible body fitted
-    to the labels as detected (``plausible``: ``_Finished``, none: nothing is tried) is refitted
-    once per limb pair of ``LIMBS`` with that pair exchanged: two starts, the body as it is and
-    with the pair's joints at rest (``_limb_at_rest``), race ``init.screen_iter`` iterations of
-    the warm schedule's first stage, and the lower runs the warm schedule. Returns (the start's
-    label, those ``_Finished``: their records after the start's); ``ctx``'s labels end as they were."""
-    detected = [f for f in plausible if not f.mirrored]
+def _exchange_limbs(ctx, model, cfg: MethodConfig, start, limbs, weigh: bool, full: bool, zones, timings,
+                    freeze: tuple) -> list:
+    """Refit the body ``start`` (``_Finished``) once per limb pair of ``limbs`` (``LIMBS`` names)
+    with that pair exchanged on top of its labels (a detector swapped that pair alone).
+
+    Fitted to the other side's keypoints, the pair may lie crossed over the body, which a warm
+    schedule does not undo. Without ``full`` two starts, the body as it is and the pair at rest,
+    race ``init.screen_iter`` iterations of the warm schedule's first stage and the lower runs
+    the warm schedule; with it (a body known to hold the pair crossed) the warm schedule runs
+    from each start of ``_pair_starts`` but the body as it is, and the lowest is kept (a few
+    iterations pick the wrong one: a raised knee is reached from the seated start, whose race
+    loss is the highest). Returns those ``_Finished`` (their records after the start's; with
+    ``weigh`` weighed like mirrored ones); ``ctx``'s labels end as they were."""
     stage_list = cfg.stage_list(True)
-    if not detected or not stage_list:
-        return "", []
-    start = min(detected, key=lambda f: f.choice)
+    if start is None or not stage_list:
+        return []
     mirrored, swaps = ctx.labels_mirrored, ctx.limb_swaps
     out = []
-    for limb in LIMBS:
-        ctx.limb_swaps = (limb,)
-        raced = []
-        for at_rest in (False, True):
-            q = {k: v.detach().clone() for k, v in start.params.items()}
-            if at_rest:
-                _limb_at_rest(model, q, _LIMB_JOINTS[limb])
-            fl = list(start.flags)
-            loss, _rep, _energy = _race(ctx, model, cfg, stage_list[0], q, False, zones, True, fl, timings,
-                                        cfg.init.screen_iter, freeze)
-            raced.append((loss, at_rest, q, fl))
-        _loss, at_rest, q, fl = min(raced, key=lambda r: r[0])
-        records: list = []
-        with labels(ctx, False):
-            _schedule(ctx, model, cfg, stage_list, q, zones, True, timings, records, fl, freeze)
-        label = f"{start.label}, exchanged {limb}" + (" from rest" if at_rest else "")
-        out.append(_Finished(_choice(records), label, q, False, start.records + records, fl,
-                             check_body(model, q, cfg.plausibility), _support_reasons(ctx, model, q, cfg),
-                             limbs=(limb,), exchanged=True, from_rest=at_rest))
-    ctx.limb_swaps = swaps
-    set_labels(ctx, mirrored)
-    return start.label, out
+    try:
+        for limb in limbs:
+            ctx.limb_swaps = tuple(start.limbs) + (limb,)
+            tried = []   # (choice, how, params, flags, records)
+            if full:
+                for how, q in _pair_starts(model, start.params, limb)[1:]:
+                    fl = list(start.flags)
+                    records: list = []
+                    with labels(ctx, start.mirrored):
+                        _schedule(ctx, model, cfg, stage_list, q, zones, True, timings, records, fl, freeze)
+                    tried.append((_choice(records), how, q, fl, records))
+            else:
+                raced = []
+                for how, q in _pair_starts(model, start.params, limb)[:2]:
+                    fl = list(start.flags)
+                    loss, _rep, _energy = _race(ctx, model, cfg, stage_list[0], q, start.mirrored, zones, True, fl,
+                                                timings, cfg.init.screen_iter, freeze)
+                    raced.append((loss, how, q, fl))
+                _loss, how, q, fl = min(raced, key=lambda r: r[0])
+                records = []
+                with labels(ctx, start.mirrored):
+                    _schedule(ctx, model, cfg, stage_list, q, zones, True, timings, records, fl, freeze)
+                tried.append((_choice(records), how, q, fl, records))
+            choice, how, q, fl, records = min(tried, key=lambda r: r[0])
+            label = f"{start.label}, exchanged {limb}" + ("" if how == "as is" else f" {how}")
+            out.append(_Finished(choice, label, q, start.mirrored, start.records + records, fl,
+                                 check_body(model, q, cfg.plausibility), _support_reasons(ctx, model, q, cfg),
+                                 limbs=tuple(ctx.limb_swaps), exchanged=weigh, from_rest=how != "as is"))
+    finally:
+        ctx.limb_swaps = swaps
+        set_labels(ctx, mirrored)
+    return out
+
+
+def _try_exchanged(ctx, model, cfg: MethodConfig, best, start, limbs: tuple, weigh: bool, why: str, finals: list,
+                   diag: list, zones, timings, freeze: tuple):
+    """``_exchange_limbs`` of ``start`` for ``limbs``; returns the lowest weighed plausible body of
+    ``best`` and those refits. ``weigh``: after the mirrored labels won, the refits are weighed
+    like mirrored ones and two starts race; otherwise (a crossed body) they are weighed as
+    ``start``'s labels and every start runs in full. The refits join ``finals``; ``diag`` gains
+    what was tried."""
+    exchanged = _exchange_limbs(ctx, model, cfg, start, limbs, weigh, not weigh, zones, timings, freeze)
+    if not exchanged:
+        return best
+    finals += exchanged
+    ratio = cfg.init.mirror_energy_ratio
+    chosen = min([best] + [f for f in exchanged if f.plausible], key=lambda f: f.weighed(ratio))
+    diag.append({"why": why, "start": start.label, "before": best.choice,
+                 "from_rest": [f.limbs[-1] for f in exchanged if f.from_rest],
+                 "tried": {f.limbs[-1]: f.choice for f in exchanged},
+                 "chosen": f"{chosen.limbs[-1]} exchanged" if any(chosen is f for f in exchanged) else "kept"})
+    return chosen
+
+
+def _pair_starts(model, params: dict, limb: str) -> list[tuple[str, dict]]:
+    """Starts for refitting a limb pair of the body ``params`` to other labels: [(how, params)]:
+    the body as it is, the pair's joints (``_LIMB_JOINTS``) at rest, and at rest with each other
+    start of ``_REFIT_STARTS`` on both sides (the legs seated; the arms forward, back)."""
+    out = [("as is", {k: v.detach().clone() for k, v in params.items()})]
+    names = model.body_joint_names
+    for i, start in enumerate(_REFIT_STARTS[limb]):
+        q = {k: v.detach().clone() for k, v in params.items()}
+        _limb_at_rest(model, q, _LIMB_JOINTS[limb])
+        pose = q["body_pose"].view(q["body_pose"].shape[0], -1, 3)
+        for part, aa in start.items():
+            for side in ("left", "right"):
+                if f"{side}_{part}" in names:
+                    pose[:, names.index(f"{side}_{part}")] = torch.tensor(aa)
+        out.append(("from rest" if not start else f"from rest, {_REFIT_START_NAMES[limb][i]}", q))
+    return out
 
 
 # The body joints that move a limb pair of ``LIMBS``, by name in the body model; a stray limb's
@@ -423,8 +483,17 @@ _REFIT_JOINTS = {"arms": ("collar",) + _LIMB_JOINTS["arms"], "legs": _LIMB_JOINT
 # iterations do not tell them apart.
 _REFIT_STARTS = {"arms": ({}, {"shoulder": (-1.2, 0.0, 0.0)}, {"shoulder": (0.8, 0.0, 0.0)}),
                  "legs": ({}, {"hip": (-1.5, 0.0, 0.0), "knee": (1.5, 0.0, 0.0)})}
+_REFIT_START_NAMES = {"arms": ("rest", "forward", "back"), "legs": ("rest", "seated")}
 # The BODY_25 keypoints at the far end of each limb (the elbow, wrist / knee, ankle).
 _LIMB_ENDS = {"arms": ("elbow", "wrist"), "legs": ("knee", "ankle")}
+
+
+def _crossed_pairs(model, params: dict, ratio: float) -> tuple[str, ...]:
+    """``keypoint_labels.crossed_limbs`` of the body ``params`` (none when ``ratio`` is 0)."""
+    if ratio <= 0:
+        return ()
+    with torch.no_grad():
+        return crossed_limbs(model(**params).body25[0].numpy(), ratio)
 
 
 def _limb_at_rest(model, params: dict, parts: tuple, sides: tuple = ("left", "right")) -> None:
@@ -534,27 +603,37 @@ def _fit_both_limb_labels(ctx, model, cfg: MethodConfig, stage_list, params, swa
     (``keypoint_labels.limbs_to_swap``): the warm schedule runs from ``params`` with the limbs as
     labelled and with them exchanged, and the lower choice energy (``_stage_record``) wins.
     Either frame may hold the detector's swap: exchanging on the previous body's word alone would
-    hand a swap that a cold frame was fitted to on to every later frame. ``ctx.limb_swaps`` ends
-    as the winner's; ``diagnostics['limb_labels']`` says what happened."""
+    hand a swap that a cold frame was fitted to on to every later frame. When the previous frame
+    held the swap, its body lies with the pairs crossed for the labels as they are, so with
+    ``warm_start.limb_from_rest`` the labels as they are also run from each start of
+    ``_pair_starts`` but the body as it is (each doubted pair at rest, seated, ...), each in full
+    like a crossed cold body's refits. ``ctx.limb_swaps`` ends as the winner's;
+    ``diagnostics['limb_labels']`` says what happened."""
+    tries = [((), "previous", params)]
+    if cfg.warm_start.limb_from_rest:
+        tries += [((), f"{limb} {how}", q) for limb in swaps for how, q in _pair_starts(model, params, limb)[1:]]
+    tries.append((tuple(swaps), "previous", params))
     runs = []
-    for limbs in ((), tuple(swaps)):
+    for limbs, how, start in tries:
         ctx.limb_swaps = limbs
         set_labels(ctx, ctx.labels_mirrored)
         fl: list = list(flags)
         records: list = []
         diag: dict = {}
-        q = {k: v.detach().clone() for k, v in params.items()}
+        q = {k: v.detach().clone() for k, v in start.items()}
         q = _fit_hypotheses(ctx, model, cfg, stage_list, q, [], zones, True, fl, timings, records, diag)
-        runs.append((_choice(records), limbs, q, fl, records, diag))
+        runs.append((_choice(records), limbs, q, fl, records, diag, how))
     best = min(runs, key=lambda r: r[0])
-    _loss, limbs, chosen, fl, records, diag = best
+    _loss, limbs, chosen, fl, records, diag, how = best
     ctx.limb_swaps = limbs
     set_labels(ctx, ctx.labels_mirrored)
     flags[:] = fl
     stages_run.extend(records)
     diagnostics.update(diag)
-    diagnostics["limb_labels"] = {"exchanged": list(swaps), "as_labelled": runs[0][0], "limbs_exchanged": runs[1][0],
-                                  "chosen": "limbs exchanged" if limbs else "as labelled"}
+    diagnostics["limb_labels"] = {"exchanged": list(swaps), "as_labelled": min(r[0] for r in runs if not r[1]),
+                                  "as_labelled_starts": {r[6]: r[0] for r in runs if not r[1]},
+                                  "limbs_exchanged": runs[-1][0],
+                                  "chosen": "limbs exchanged" if limbs else "as labelled", "start": how}
     return chosen
 
 

@@ -9,7 +9,9 @@ chooses; a warm frame takes the labels that agree with the previous fit's body.
 A detector also swaps one limb pair alone (the two legs, or the two arms) while the rest of
 the person keeps its labels. A warm frame therefore also asks, limb pair by limb pair, whether
 the previous fit's body matches that pair clearly better exchanged (``limbs_to_swap``), and
-exchanges those pairs on top of the labelling (``FrameContext.limb_swaps``).
+exchanges those pairs on top of the labelling (``FrameContext.limb_swaps``). A body fitted to a
+pair swapped alone holds that pair crossed over its midline (``crossed_limbs``), which is how a
+cold frame, with no previous body to ask, finds such a swap.
 
 The frame context holds the keypoints as detected (``FrameContext.keypoints_detected``) and the
 ones the terms read (``FrameContext.keypoints``: those, or them mirrored, as
@@ -27,6 +29,35 @@ from ..body.base import BODY25_MIRROR, BODY25_NAMES
 
 # The limb pairs a detector swaps on their own: the arms below the shoulders, the legs below the hips.
 LIMBS = {"arms": ("elbow", "wrist"), "legs": ("knee", "ankle", "big_toe", "small_toe", "heel")}
+
+
+# The BODY_25 parts of a limb pair that ``crossed_limbs`` reads: the root pair that spans the
+# body's width, and the far ends.
+_LIMB_SPAN = {"arms": ("shoulder", ("elbow", "wrist")), "legs": ("hip", ("knee", "ankle"))}
+
+
+def crossed_limbs(body25, ratio: float) -> tuple[str, ...]:
+    """The limb pairs (``LIMBS``) of a body whose far ends cross over its midline.
+
+    body25: (25, 3) BODY_25 joints, metres, any frame. A pair is crossed when each far end (the
+    elbow and the wrist; the knee and the ankle) of its left side lies less than ``ratio`` times
+    the root width (shoulder to shoulder; hip to hip) to the body's left of its right twin,
+    measured along the root's right-to-left axis. A fit to a detector's swapped pair lies with
+    both ends well across (-2.7 to -0.5 root widths on the benchmark sets), a fit to true labels
+    at +1 or more, folded arms and crossed ankles included (one end stays on its side)."""
+    b = np.asarray(body25, np.float64)
+    out = []
+    for limb, (root, ends) in _LIMB_SPAN.items():
+        axis = b[BODY25_NAMES.index(f"left_{root}")] - b[BODY25_NAMES.index(f"right_{root}")]
+        width = float(np.linalg.norm(axis))
+        if width <= 0 or not np.isfinite(width):
+            continue
+        axis /= width
+        apart = [float((b[BODY25_NAMES.index(f"left_{e}")] - b[BODY25_NAMES.index(f"right_{e}")]) @ axis)
+                 for e in ends]
+        if max(apart) < ratio * width:
+            out.append(limb)
+    return tuple(out)
 
 
 def mirror_keypoints(keypoints: torch.Tensor) -> torch.Tensor:
