@@ -461,7 +461,7 @@ def _pair_starts(model, params: dict, limb: str) -> list[tuple[str, dict]]:
     start of ``_REFIT_STARTS`` on both sides (the legs seated; the arms forward, back)."""
     out = [("as is", {k: v.detach().clone() for k, v in params.items()})]
     names = model.body_joint_names
-    for i, start in enumerate(_REFIT_STARTS[limb]):
+    for name, start in _REFIT_STARTS[limb].items():
         q = {k: v.detach().clone() for k, v in params.items()}
         _limb_at_rest(model, q, _LIMB_JOINTS[limb])
         pose = q["body_pose"].view(q["body_pose"].shape[0], -1, 3)
@@ -469,7 +469,7 @@ def _pair_starts(model, params: dict, limb: str) -> list[tuple[str, dict]]:
             for side in ("left", "right"):
                 if f"{side}_{part}" in names:
                     pose[:, names.index(f"{side}_{part}")] = torch.tensor(aa)
-        out.append(("from rest" if not start else f"from rest, {_REFIT_START_NAMES[limb][i]}", q))
+        out.append(("from rest" if not start else f"from rest, {name}", q))
     return out
 
 
@@ -477,13 +477,13 @@ def _pair_starts(model, params: dict, limb: str) -> list[tuple[str, dict]]:
 # refit rests the collar too (the collar as fitted can hold the arm where it was).
 _LIMB_JOINTS = {"arms": ("shoulder", "elbow", "wrist"), "legs": ("hip", "knee", "ankle", "foot")}
 _REFIT_JOINTS = {"arms": ("collar",) + _LIMB_JOINTS["arms"], "legs": _LIMB_JOINTS["legs"]}
-# The starts of a stray limb's refit (body_pose rotations of the side's joints on top of rest,
-# canonical axes as ``init.LEG_TEMPLATES``: -x brings a thigh or an upper arm forward): rest and
-# the arm forward or back; rest and seated legs. Each runs the whole warm schedule: a few
-# iterations do not tell them apart.
-_REFIT_STARTS = {"arms": ({}, {"shoulder": (-1.2, 0.0, 0.0)}, {"shoulder": (0.8, 0.0, 0.0)}),
-                 "legs": ({}, {"hip": (-1.5, 0.0, 0.0), "knee": (1.5, 0.0, 0.0)})}
-_REFIT_START_NAMES = {"arms": ("rest", "forward", "back"), "legs": ("rest", "seated")}
+# The starts of a stray limb's refit, and of a crossed pair's (``_pair_starts``), by name:
+# body_pose rotations of the side's joints on top of rest (canonical axes as
+# ``init.LEG_TEMPLATES``: -x brings a thigh or an upper arm forward): rest and the arm forward or
+# back; rest and seated legs. Each runs the whole warm schedule: a few iterations do not tell
+# them apart.
+_REFIT_STARTS = {"arms": {"rest": {}, "forward": {"shoulder": (-1.2, 0.0, 0.0)}, "back": {"shoulder": (0.8, 0.0, 0.0)}},
+                 "legs": {"rest": {}, "seated": {"hip": (-1.5, 0.0, 0.0), "knee": (1.5, 0.0, 0.0)}}}
 # The BODY_25 keypoints at the far end of each limb (the elbow, wrist / knee, ankle).
 _LIMB_ENDS = {"arms": ("elbow", "wrist"), "legs": ("knee", "ankle")}
 
@@ -544,7 +544,7 @@ def _refit_stray_limbs(ctx, model, cfg: MethodConfig, best, zones, timings, free
             rested = {k: v.detach().clone() for k, v in best.params.items()}
             _limb_at_rest(model, rested, _REFIT_JOINTS[limb], (side,))
             tried = []   # (choice, params, flags, records) from each start
-            for start in _REFIT_STARTS[limb]:
+            for start in _REFIT_STARTS[limb].values():
                 q = {k: v.clone() for k, v in rested.items()}
                 pose = q["body_pose"].view(1, -1, 3)
                 for part, aa in start.items():
