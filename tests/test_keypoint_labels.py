@@ -365,7 +365,7 @@ def test_a_cold_frame_with_the_arms_swapped_alone_is_not_fitted_mirrored(anny_mo
     assert err["mirrored"] > err["exchanged"] + 50.0
 
 
-def _legs_crossed(model, result) -> bool:
+def _legs_crossed(result) -> bool:
     return "legs" in crossed_limbs(result.body25, 0.5)
 
 
@@ -392,8 +392,8 @@ def test_a_cold_frame_fitted_with_its_legs_crossed_gets_them_exchanged(anny_mode
     print("V2V mm:", {k: round(v, 1) for k, v in err.items()})
     tried = res.diagnostics["hypotheses"]["limb_labels"][-1]
     assert tried["why"] == "crossed" and tried["chosen"] == "legs exchanged"
-    assert "limbs_swapped" in res.flags and not _legs_crossed(m, res)
-    assert _legs_crossed(m, believing) and "limbs_swapped" not in believing.flags
+    assert "limbs_swapped" in res.flags and not _legs_crossed(res)
+    assert _legs_crossed(believing) and "limbs_swapped" not in believing.flags
     assert err["believing"] > err["exchanged"] + 30.0
 
 
@@ -416,7 +416,7 @@ def test_a_warm_frame_after_a_crossed_fit_uncrosses_its_legs(anny_model, room):
     fast = ["init.max_iter=15", "init.yaw_sweep_deg=90.0", "init.always_flip=false", "init.mirror_labels=false",
             "init.crossed_limb_ratio=0", "recovery.use=false"]
     first = fit_frame(swapped, prep, m, load_config("ours", fast))
-    assert _legs_crossed(m, first)
+    assert _legs_crossed(first)
     right_again = dataclasses.replace(frame, index=frame.index + 1)
     nxt = fit_frame(right_again, prep, m, load_config("ours", fast), init=first.torch_params())
     stuck = fit_frame(right_again, prep, m, load_config("ours", fast + ["warm_start.limb_from_rest=false"]),
@@ -424,6 +424,6 @@ def test_a_warm_frame_after_a_crossed_fit_uncrosses_its_legs(anny_model, room):
     err = {"next": v2v(nxt.vertices, gt["vertices_world"]), "stuck": v2v(stuck.vertices, gt["vertices_world"])}
     print("V2V mm:", {k: round(v, 1) for k, v in err.items()}, nxt.diagnostics["limb_labels"])
     assert nxt.diagnostics["limb_labels"]["chosen"] == "as labelled"
-    assert "limbs_swapped" not in nxt.flags and not _legs_crossed(m, nxt)
-    assert "limbs_swapped" in stuck.flags and _legs_crossed(m, stuck)
+    assert "limbs_swapped" not in nxt.flags and not _legs_crossed(nxt)
+    assert "limbs_swapped" in stuck.flags and _legs_crossed(stuck)
     assert err["stuck"] > err["next"] + 30.0

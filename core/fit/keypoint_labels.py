@@ -42,9 +42,9 @@ def crossed_limbs(body25, ratio: float) -> tuple[str, ...]:
     body25: (25, 3) BODY_25 joints, metres, any frame. A pair is crossed when each far end (the
     elbow and the wrist; the knee and the ankle) of its left side lies less than ``ratio`` times
     the root width (shoulder to shoulder; hip to hip) to the body's left of its right twin,
-    measured along the root's right-to-left axis. A fit to a detector's swapped pair lies with
-    both ends well across (-2.7 to -0.5 root widths on the benchmark sets), a fit to true labels
-    at +1 or more, folded arms and crossed ankles included (one end stays on its side)."""
+    measured along the root's right-to-left axis. On the used benchmark sets, fits within 80 mm
+    of the truth were all at 0.96 root widths or more, folded arms and crossed ankles included
+    (one end stays on its side); fits to a detector's swapped pair went down to -2.7."""
     b = np.asarray(body25, np.float64)
     out = []
     for limb, (root, ends) in _LIMB_SPAN.items():
