@@ -404,14 +404,8 @@ def _exchange_limbs(ctx, model, cfg: MethodConfig, start, limbs, weigh: bool, fu
     try:
         for limb in limbs:
             ctx.limb_swaps = tuple(start.limbs) + (limb,)
-            tried = []   # (choice, how, params, flags, records)
             if full:
-                for how, q in _pair_starts(model, start.params, limb)[1:]:
-                    fl = list(start.flags)
-                    records: list = []
-                    with labels(ctx, start.mirrored):
-                        _schedule(ctx, model, cfg, stage_list, q, zones, True, timings, records, fl, freeze)
-                    tried.append((_choice(records), how, q, fl, records))
+                runs = [(how, q, list(start.flags)) for how, q in _pair_starts(model, start.params, limb)[1:]]
             else:
                 raced = []
                 for how, q in _pair_starts(model, start.params, limb)[:2]:
@@ -419,8 +413,10 @@ def _exchange_limbs(ctx, model, cfg: MethodConfig, start, limbs, weigh: bool, fu
                     loss, _rep, _energy = _race(ctx, model, cfg, stage_list[0], q, start.mirrored, zones, True, fl,
                                                 timings, cfg.init.screen_iter, freeze)
                     raced.append((loss, how, q, fl))
-                _loss, how, q, fl = min(raced, key=lambda r: r[0])
-                records = []
+                runs = [min(raced, key=lambda r: r[0])[1:]]
+            tried = []   # (choice, how, params, flags, records)
+            for how, q, fl in runs:
+                records: list = []
                 with labels(ctx, start.mirrored):
                     _schedule(ctx, model, cfg, stage_list, q, zones, True, timings, records, fl, freeze)
                 tried.append((_choice(records), how, q, fl, records))
@@ -455,22 +451,30 @@ def _try_exchanged(ctx, model, cfg: MethodConfig, best, start, limbs: tuple, wei
     return chosen
 
 
+def _limb_starts(model, params: dict, limb: str, joints: tuple, sides: tuple) -> list[tuple[str, dict]]:
+    """The starts of ``_REFIT_STARTS[limb]`` on the body ``params``: [(name, params)], each with
+    the ``joints`` of ``sides`` at rest (``_limb_at_rest``) and that start's rotations on them."""
+    names = model.body_joint_names
+    out = []
+    for name, start in _REFIT_STARTS[limb].items():
+        q = {k: v.detach().clone() for k, v in params.items()}
+        _limb_at_rest(model, q, joints, sides)
+        pose = q["body_pose"].view(q["body_pose"].shape[0], -1, 3)
+        for part, aa in start.items():
+            for side in sides:
+                if f"{side}_{part}" in names:
+                    pose[:, names.index(f"{side}_{part}")] = torch.tensor(aa)
+        out.append((name, q))
+    return out
+
+
 def _pair_starts(model, params: dict, limb: str) -> list[tuple[str, dict]]:
     """Starts for refitting a limb pair of the body ``params`` to other labels: [(how, params)]:
     the body as it is, the pair's joints (``_LIMB_JOINTS``) at rest, and at rest with each other
     start of ``_REFIT_STARTS`` on both sides (the legs seated; the arms forward, back)."""
-    out = [("as is", {k: v.detach().clone() for k, v in params.items()})]
-    names = model.body_joint_names
-    for name, start in _REFIT_STARTS[limb].items():
-        q = {k: v.detach().clone() for k, v in params.items()}
-        _limb_at_rest(model, q, _LIMB_JOINTS[limb])
-        pose = q["body_pose"].view(q["body_pose"].shape[0], -1, 3)
-        for part, aa in start.items():
-            for side in ("left", "right"):
-                if f"{side}_{part}" in names:
-                    pose[:, names.index(f"{side}_{part}")] = torch.tensor(aa)
-        out.append(("from rest" if not start else f"from rest, {name}", q))
-    return out
+    starts = _limb_starts(model, params, limb, _LIMB_JOINTS[limb], ("left", "right"))
+    return [("as is", {k: v.detach().clone() for k, v in params.items()})] + [
+        ("from rest" if name == "rest" else f"from rest, {name}", q) for name, q in starts]
 
 
 # The body joints that move a limb pair of ``LIMBS``, by name in the body model; a stray limb's
@@ -539,17 +543,9 @@ def _refit_stray_limbs(ctx, model, cfg: MethodConfig, best, zones, timings, free
     try:
         stray = _stray_limbs(ctx, model, best.params, cfg) if stage_list else []
         diag: dict = {}
-        names = model.body_joint_names
         for side, limb, miss in stray:
-            rested = {k: v.detach().clone() for k, v in best.params.items()}
-            _limb_at_rest(model, rested, _REFIT_JOINTS[limb], (side,))
             tried = []   # (choice, params, flags, records) from each start
-            for start in _REFIT_STARTS[limb].values():
-                q = {k: v.clone() for k, v in rested.items()}
-                pose = q["body_pose"].view(1, -1, 3)
-                for part, aa in start.items():
-                    if f"{side}_{part}" in names:
-                        pose[0, names.index(f"{side}_{part}")] = torch.tensor(aa)
+            for _name, q in _limb_starts(model, best.params, limb, _REFIT_JOINTS[limb], (side,)):
                 fl = list(best.flags)
                 records: list = []
                 _schedule(ctx, model, cfg, stage_list, q, zones, True, timings, records, fl, freeze)
